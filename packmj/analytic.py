@@ -1,0 +1,198 @@
+"""Analytic reference engine: the paper's scalar equations (3), (5), (7)-(10), (4b) in numpy, no MuJoCo.
+
+Written from the derivation in the README ("Equations"), with the print's slips corrected:
+
+- (6)/(8): the suspension force on the pack is F_py = -(F_pe + F_pd + F_pi).
+- (2d): Coriolis 2 w x (u_dot e_y), not "2 w x u_dot/u".
+- (5b)/(8): gravity's y component in pack axes is -g(-sin psi sin phi + cos psi cos theta cos phi); computed
+  here as R^T g from the rotation matrix (``gravity_pack``); the ZXZ form ``gravity_pack_zxz`` is kept only as
+  a cross-check.
+- (10): M_pack = r x (-F_p) - M_p with r = d + u e_y the pack CoM relative to the trunk CoM.
+
+Equation of motion along y_t (eq. 8, corrected), with A0 and kw from the trunk motion:
+
+    (m + c1) u_dd + c2 sgn(u_dd) u_dd^2 + c3 u_dd^3 + F_pd(u_d) + F_pe(u) + m (A0 - kw u) = 0
+    A0 = a_ty + alpha_z d_x - alpha_x d_z + w_x w_y d_x + w_y w_z d_z - (w_x^2 + w_z^2) d_y - g_py
+    kw = w_x^2 + w_z^2
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .errors import PackmjError
+from .pack import G_MPS2, Pack, solve_u_ddot
+from .response import PackResponse, check_finite
+from .trunk import TrunkMotion, TrunkState
+
+#: A pack that slides more than this along the back has left the model's validity: report divergence.
+U_LIMIT_M = 0.5
+#: Default largest integration step, s.
+DT_MAX_S = 1e-3
+
+
+def gravity_pack(R_trunk_to_world: np.ndarray, g_mps2: float = G_MPS2) -> np.ndarray:
+    """Gravity in pack (= trunk) axes, R^T (0, -g, 0). (N,3,3) -> (N,3)."""
+    return -g_mps2 * R_trunk_to_world[:, 1, :]
+
+
+def gravity_pack_zxz(psi, theta, phi, g_mps2: float = G_MPS2) -> np.ndarray:
+    """Gravity in pack axes from ZXZ Euler angles, R = Rz(psi) Rx(theta) Rz(phi): eq. (5) with (5b) corrected."""
+    sps, cps = np.sin(psi), np.cos(psi)
+    sth, cth = np.sin(theta), np.cos(theta)
+    sph, cph = np.sin(phi), np.cos(phi)
+    gx = -g_mps2 * (sps * cph + cps * cth * sph)
+    gy = -g_mps2 * (-sps * sph + cps * cth * cph)  # the print has +sin(psi) sin(phi)
+    gz = -g_mps2 * (-cps * sth)
+    return np.stack([gx, gy, gz], axis=-1)
+
+
+def pack_acceleration(a_t, w, al, d, u, ud, udd) -> np.ndarray:
+    """Pack CoM acceleration in pack axes, eq. (3a)-(3c) (corrected (2d)). Inputs time-first, trunk axes."""
+    ax_, ay_, az_ = a_t.T
+    wx, wy, wz = w.T
+    alx, aly, alz = al.T
+    dx, dy, dz = d
+    ry = dy + u
+    apx = ax_ + aly * dz - alz * ry + wx * wy * ry - (wy**2 + wz**2) * dx + wx * wz * dz - 2 * wz * ud
+    apy = ay_ + alz * dx - alx * dz + wy * wz * dz - (wx**2 + wz**2) * ry + wx * wy * dx + udd
+    apz = az_ + alx * ry - aly * dx + wx * wz * dx - (wx**2 + wy**2) * dz + wy * wz * ry + 2 * wx * ud
+    return np.column_stack([apx, apy, apz])
+
+
+def forcing_terms(pack: Pack, ks: TrunkState, g_mps2: float = G_MPS2) -> tuple[np.ndarray, np.ndarray]:
+    """(A0, kw) of the corrected eq. (8) at the times of ``ks``, each (N,)."""
+    a_t = ks.acc_trunk_mps2
+    w, al = ks.omega_radps, ks.alpha_radps2
+    dx, dy, dz = pack.d_m
+    kw = w[:, 0] ** 2 + w[:, 2] ** 2
+    gpy = gravity_pack(ks.R_trunk_to_world, g_mps2)[:, 1]
+    A0 = (a_t[:, 1] + al[:, 2] * dx - al[:, 0] * dz + w[:, 0] * w[:, 1] * dx + w[:, 1] * w[:, 2] * dz
+          - kw * dy - gpy)
+    return A0, kw
+
+
+def pack_outputs(pack: Pack, ks: TrunkState, u, ud, *, g_mps2: float = G_MPS2, info=None) -> PackResponse:
+    """Forces and moments from the trunk kinematics and the pack state (u, u_dot) at the same times."""
+    s = pack.suspension
+    m = pack.mass_kg
+    A0, kw = forcing_terms(pack, ks, g_mps2)
+    Fe, Fd = s.elastic_N(u), s.damping_N(ud)
+    R = -(Fe + Fd + m * (A0 - kw * u))
+    udd = np.array([solve_u_ddot(r, m + s.c[0], s.c[1], s.c[2]) for r in R])
+    Fi = s.inertial_N(udd)
+    a_p = pack_acceleration(ks.acc_trunk_mps2, ks.omega_radps, ks.alpha_radps2, pack.d_m, u, ud, udd)
+    g_p = gravity_pack(ks.R_trunk_to_world, g_mps2)
+    Fp = m * (a_p - g_p)  # eq. (4a)/(9); its y component equals -(Fe + Fd + Fi) by eq. (8)
+    J = pack.J_kgm2
+    w, al = ks.omega_radps, ks.alpha_radps2
+    Mp = al @ J.T + np.cross(w, w @ J.T)  # eq. (4b)
+    r = np.tile(pack.d_m, (len(u), 1))
+    r[:, 1] += u
+    Fpack = -Fp  # eq. (10)
+    Mpack = np.cross(r, -Fp) - Mp  # eq. (10) with r from the trunk CoM to the pack CoM
+    resp = PackResponse(
+        time_s=ks.t_s, u_m=np.asarray(u, float), u_dot_mps=np.asarray(ud, float), u_ddot_mps2=udd,
+        Fp_N=Fp, Mp_Nm=Mp, Fpack_N=Fpack, Mpack_Nm=Mpack,
+        Fp_y_elastic_N=-Fe, Fp_y_damping_N=-Fd, Fp_y_inertial_N=-Fi, info=dict(info or {}),
+    )
+    check_finite(resp.columns(), "analytic engine")
+    return resp
+
+
+def substeps(sample_dt_s: float, dt_max_s: float) -> int:
+    """Integration steps per sample interval: the smallest n with sample_dt / n <= dt_max."""
+    return max(1, int(math.ceil(sample_dt_s / dt_max_s * (1 - 1e-12))))
+
+
+def divergence_error(engine: str, t: float, u: float) -> PackmjError:
+    return PackmjError(f"{engine} engine: the pack solution diverges at t = {t:.4f} s (|u| = {abs(u):.3g} m, "
+                       f"limit {U_LIMIT_M} m); check the suspension parameters and the trunk motion")
+
+
+class AnalyticEngine:
+    """Reference engine: RK4 on the same step grid as the MuJoCo engine (or scipy DOP853 with ``method``).
+
+    The trunk kinematics are evaluated from the splines at every stage time; the pack state is integrated from
+    the corrected eq. (8); outputs from eqs. (3), (4), (9), (10).
+    """
+
+    name = "analytic"
+
+    def __init__(self, pack: Pack, trunk: TrunkMotion, *, dt_max_s: float = DT_MAX_S, method: str = "rk4",
+                 rtol: float = 1e-11, g_mps2: float = G_MPS2):
+        if method not in ("rk4", "dop853"):
+            raise PackmjError(f"analytic engine: unknown method {method!r}; expected 'rk4' or 'dop853'")
+        self.pack, self.trunk, self.method, self.rtol, self.g = pack, trunk, method, rtol, g_mps2
+        self.n_sub = substeps(trunk.dt_s, dt_max_s)
+        self.h_s = trunk.dt_s / self.n_sub
+        self.nstep = (trunk.n - 1) * self.n_sub
+        self._ks_samples = trunk.evaluate(trunk.t0_s + trunk.dt_s * np.arange(trunk.n))
+        if method == "rk4":
+            t_half = trunk.t0_s + 0.5 * self.h_s * np.arange(2 * self.nstep + 1)
+            A0, kw = forcing_terms(pack, trunk.evaluate(t_half), g_mps2)
+            self._A0, self._kw = A0.tolist(), kw.tolist()
+
+    def _accel(self, u: float, ud: float, A0: float, kw: float) -> float:
+        s, m = self.pack.suspension, self.pack.mass_kg
+        a1, a2, a3 = s.a
+        b1, b2, b3 = s.b
+        Fe = u * (a1 + a2 * abs(u) + a3 * u * u)
+        Fd = ud * (b1 + b2 * abs(ud) + b3 * ud * ud)
+        return solve_u_ddot(-(Fe + Fd + m * (A0 - kw * u)), m + s.c[0], s.c[1], s.c[2])
+
+    def run(self, u0_m: float = 0.0, udot0_mps: float = 0.0) -> PackResponse:
+        """Integrate from (u0, u_dot0) at the first sample; the response at every trunk sample."""
+        if self.method == "rk4":
+            u, ud = self._rk4(float(u0_m), float(udot0_mps))
+        else:
+            u, ud = self._dop853(float(u0_m), float(udot0_mps))
+        info = {"engine": self.name, "method": self.method, "dt_s": self.h_s if self.method == "rk4" else None}
+        return pack_outputs(self.pack, self._ks_samples, u, ud, g_mps2=self.g, info=info)
+
+    def _rk4(self, u: float, ud: float):
+        A0, kw, h, f = self._A0, self._kw, self.h_s, self._accel
+        n_sub, n = self.n_sub, self.trunk.n
+        us, uds = [u], [ud]
+        for i in range(self.nstep):
+            j = 2 * i
+            k1v = f(u, ud, A0[j], kw[j])
+            k2u = ud + 0.5 * h * k1v
+            k2v = f(u + 0.5 * h * ud, k2u, A0[j + 1], kw[j + 1])
+            k3u = ud + 0.5 * h * k2v
+            k3v = f(u + 0.5 * h * k2u, k3u, A0[j + 1], kw[j + 1])
+            k4u = ud + h * k3v
+            k4v = f(u + h * k3u, k4u, A0[j + 2], kw[j + 2])
+            u += h / 6.0 * (ud + 2.0 * k2u + 2.0 * k3u + k4u)
+            ud += h / 6.0 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
+            if not abs(u) <= U_LIMIT_M:
+                raise divergence_error(self.name, self.trunk.t0_s + (i + 1) * h, u)
+            if (i + 1) % n_sub == 0:
+                us.append(u)
+                uds.append(ud)
+        assert len(us) == n
+        return np.array(us), np.array(uds)
+
+    def _dop853(self, u: float, ud: float):
+        from scipy.integrate import solve_ivp
+
+        tr = self.trunk
+
+        def rhs(t, x):
+            A0, kw = forcing_terms(self.pack, tr.evaluate([min(max(t, tr.t0_s), tr.t_end_s)]), self.g)
+            return [x[1], self._accel(x[0], x[1], float(A0[0]), float(kw[0]))]
+
+        def leave(t, x):
+            return U_LIMIT_M - abs(x[0])
+
+        leave.terminal = True
+        t_eval = tr.t0_s + tr.dt_s * np.arange(tr.n)
+        sol = solve_ivp(rhs, (t_eval[0], t_eval[-1]), [u, ud], method="DOP853", t_eval=t_eval, rtol=self.rtol,
+                        atol=self.rtol * 1e-3, max_step=tr.dt_s, events=leave)
+        if sol.status == 1:
+            raise divergence_error(self.name, float(sol.t_events[0][0]), U_LIMIT_M)
+        if not sol.success:
+            raise PackmjError(f"analytic engine: DOP853 failed ({sol.message})")
+        return sol.y[0], sol.y[1]

@@ -1,0 +1,125 @@
+"""Build and load the compiled drive (``_native/drive.c``) for the installed mujoco.
+
+The C source is compiled on first use with the system C compiler against the headers and library shipped in
+the mujoco wheel, and cached per (source, mujoco version, platform) in ``$PACKMJ_CACHE_DIR`` or
+``~/.cache/packmj``. Where no compiler is available the engine falls back to the same algorithm as a Python
+callback (about 7x slower, same results); ``PACKMJ_NATIVE=0`` forces the fallback.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import sysconfig
+import tempfile
+import warnings
+from functools import lru_cache
+from importlib.resources import files
+from pathlib import Path
+
+import mujoco
+
+ABI = 1
+
+
+class DriveCtx(ctypes.Structure):
+    """Mirror of ``packmj_ctx`` in drive.c (checked against the C sizeof at load)."""
+
+    _fields_ = [
+        ("t0", ctypes.c_double),
+        ("h", ctypes.c_double),
+        ("nref", ctypes.c_int),
+        ("trunk_dof", ctypes.c_int),
+        ("pack_qpos", ctypes.c_int),
+        ("pack_dof", ctypes.c_int),
+        ("qacc_ref", ctypes.POINTER(ctypes.c_double)),
+        ("a", ctypes.c_double * 3),
+        ("b", ctypes.c_double * 3),
+        ("c", ctypes.c_double * 3),
+        ("M", ctypes.POINTER(ctypes.c_double)),
+        ("status", ctypes.c_int),
+        ("u_ddot", ctypes.c_double),
+    ]
+
+
+def _cache_dir() -> Path:
+    env = os.environ.get("PACKMJ_CACHE_DIR")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "packmj"
+
+
+def _mujoco_lib() -> Path:
+    d = Path(mujoco.__file__).parent
+    for pat in ("libmujoco.so*", "libmujoco*.dylib", "mujoco.dll"):
+        hits = sorted(d.glob(pat))
+        if hits:
+            return hits[0]
+    raise FileNotFoundError(f"no MuJoCo shared library in {d}")
+
+
+def _compiler() -> str | None:
+    cc = os.environ.get("CC") or (sysconfig.get_config_var("CC") or "cc").split()[0]
+    return shutil.which(cc) or shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
+
+
+def _build(src: Path, out: Path) -> None:
+    inc = Path(mujoco.__file__).parent / "include"
+    lib = _mujoco_lib()
+    cc = _compiler()
+    if cc is None:
+        raise RuntimeError("no C compiler found (set CC)")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=out.name, suffix=".tmp", dir=out.parent)
+    os.close(fd)
+    cmd = [cc, "-O2", "-shared", "-fPIC", "-std=c99", f"-I{inc}", str(src), str(lib), "-lm",
+           f"-Wl,-rpath,{lib.parent}", "-o", tmp]
+    try:
+        res = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+        if res.returncode != 0:
+            raise RuntimeError(f"compiling the drive failed: {res.stderr.strip().splitlines()[-1:]}")
+        os.replace(tmp, out)
+    finally:
+        Path(tmp).unlink(missing_ok=True)
+
+
+@lru_cache(maxsize=1)
+def load() -> ctypes.CDLL | None:
+    """The compiled drive library, or None (with a warning) where it cannot be built."""
+    if os.environ.get("PACKMJ_NATIVE", "1") == "0":
+        return None
+    src = Path(str(files("packmj._native") / "drive.c"))
+    key = hashlib.sha256(src.read_bytes() + mujoco.__version__.encode() + platform.platform().encode()
+                         + sys.version.encode()).hexdigest()[:16]
+    ext = ".dylib" if sys.platform == "darwin" else ".so"
+    out = _cache_dir() / f"packmj_drive_{key}{ext}"
+    try:
+        if not out.exists():
+            try:
+                _build(src, out)
+            except PermissionError:
+                out = Path(tempfile.gettempdir()) / "packmj" / out.name
+                if not out.exists():
+                    _build(src, out)
+        lib = ctypes.CDLL(str(out))
+    except Exception as e:  # no compiler, no headers, read-only cache: fall back, loudly
+        warnings.warn(f"packmj: compiled drive unavailable ({e}); using the Python callback (slower)",
+                      RuntimeWarning, stacklevel=2)
+        return None
+    if lib.packmj_abi() != ABI or lib.packmj_ctx_size() != ctypes.sizeof(DriveCtx):
+        warnings.warn("packmj: compiled drive does not match this packmj; using the Python callback",
+                      RuntimeWarning, stacklevel=2)
+        return None
+    dp = ctypes.POINTER(ctypes.c_double)
+    lib.packmj_install.argtypes = [ctypes.POINTER(DriveCtx)]
+    lib.packmj_uninstall.argtypes = []
+    lib.packmj_run.restype = ctypes.c_int
+    lib.packmj_run.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.POINTER(DriveCtx), ctypes.c_int,
+                               ctypes.c_int, dp, ctypes.c_int, ctypes.c_double, dp, dp]
+    return lib

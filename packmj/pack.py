@@ -1,0 +1,279 @@
+"""The pack and its suspension: parameters, the pack TOML file, and the cubic suspension law, eq. (7).
+
+Sign convention (derived in README "Equations"): u > 0 is the pack sliding *up* the back (along +y_t) from
+its unloaded position d. The suspension force *on the pack* along y_t is
+
+    F_py = -(F_pe(u) + F_pd(u_dot) + F_pi(u_ddot))
+
+with the three cubic terms of eq. (7). The print's eq. (6) omits the minus sign; eq. (8) needs it.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from .errors import PackmjError
+
+#: Standard gravity used by both engines, m/s^2 (the paper does not state its value).
+G_MPS2 = 9.81
+
+_UNITS = {
+    "a": ("N/m", "N/m^2", "N/m^3"),
+    "b": ("N s/m", "N s^2/m^2", "N s^3/m^3"),
+    "c": ("kg", "kg s^2/m", "kg s^4/m^2"),
+}
+
+
+def _signed_cubic(p: tuple[float, float, float], x):
+    """p3 x^3 + p2 sign(x) x^2 + p1 x, the form of each line of eq. (7); scalar or array."""
+    if isinstance(x, float):
+        return x * (p[0] + p[1] * abs(x) + p[2] * x * x)
+    x = np.asarray(x, dtype=float)
+    return x * (p[0] + p[1] * np.abs(x) + p[2] * x * x)
+
+
+@dataclass(frozen=True)
+class Suspension:
+    """Cubic pack suspension, eq. (7). Force on the pack along y_t is -(elastic + damping + inertial).
+
+    a: a1 N/m, a2 N/m^2, a3 N/m^3 (elastic, in u)
+    b: b1 N s/m, b2 N s^2/m^2, b3 N s^3/m^3 (damping, in u_dot)
+    c: c1 kg, c2 kg s^2/m, c3 kg s^4/m^2 (inertial coupling, in u_ddot)
+    """
+
+    a: tuple[float, float, float]
+    b: tuple[float, float, float]
+    c: tuple[float, float, float]
+
+    def elastic_N(self, u_m):
+        """F_pe = a3 u^3 + sign(u) a2 u^2 + a1 u."""
+        return _signed_cubic(self.a, u_m)
+
+    def damping_N(self, u_dot_mps):
+        """F_pd = b3 u_dot^3 + sign(u_dot) b2 u_dot^2 + b1 u_dot."""
+        return _signed_cubic(self.b, u_dot_mps)
+
+    def inertial_N(self, u_ddot_mps2):
+        """F_pi = c3 u_ddot^3 + sign(u_ddot) c2 u_ddot^2 + c1 u_ddot."""
+        return _signed_cubic(self.c, u_ddot_mps2)
+
+
+@dataclass(frozen=True)
+class Pack:
+    """A rigid pack on the back: mass, inertia about its CoM (pack axes), unloaded CoM offset d (trunk axes)."""
+
+    mass_kg: float
+    inertia_kgm2: tuple[tuple[float, float, float], ...]
+    com_offset_m: tuple[float, float, float]
+    suspension: Suspension
+    source: str = field(default="<pack>", compare=False)
+
+    def __post_init__(self):
+        validate_pack(self)
+
+    @property
+    def J_kgm2(self) -> np.ndarray:
+        """Inertia matrix about the pack CoM in pack axes, (3, 3)."""
+        return np.array(self.inertia_kgm2, dtype=float)
+
+    @property
+    def d_m(self) -> np.ndarray:
+        """Unloaded pack CoM position relative to the trunk CoM, trunk axes, (3,)."""
+        return np.array(self.com_offset_m, dtype=float)
+
+    def with_suspension(self, **kw) -> "Pack":
+        """A copy with some suspension tuples replaced, e.g. ``pack.with_suspension(c=(0.8, 0, 0))``."""
+        return replace(self, suspension=replace(self.suspension, **kw))
+
+    def static_sag_m(self, g_along_y_mps2: float = -G_MPS2) -> float:
+        """Equilibrium u of a pack at rest with gravity component g_along_y along y_t (default: upright trunk).
+
+        Solves F_pe(u) = m g_y, i.e. a3 u^3 + sign(u) a2 u^2 + a1 u = m g_y: one root, since F_pe is
+        strictly increasing for a valid suspension. Upright: u = -(sag) < 0.
+        """
+        from scipy.optimize import brentq
+
+        target = self.mass_kg * g_along_y_mps2
+        if target == 0.0:
+            return 0.0
+        hi = abs(target) / self.suspension.a[0] * 1.01 + 1e-12
+        s = math.copysign(1.0, target)
+        return brentq(lambda u: self.suspension.elastic_N(u) - target, 0.0, s * hi, xtol=1e-16, rtol=4e-16)
+
+
+def solve_u_ddot(R_N: float, M_kg: float, c2: float, c3: float) -> float:
+    """Solve M x + c2 sign(x) x^2 + c3 x^3 = R for x (the implicit inertial terms of eq. (8)).
+
+    For M > 0, c2 >= 0, c3 >= 0 the left side is strictly increasing, so the root is unique:
+    x = sign(R) y with y > 0 the root of c3 y^3 + c2 y^2 + M y - |R|. Newton from y = |R|/M decreases
+    monotonically to it (the cubic is convex for y > 0 and positive at the start).
+    """
+    if c2 == 0.0 and c3 == 0.0:
+        return R_N / M_kg
+    r = abs(R_N)
+    y = r / M_kg
+    for _ in range(100):
+        f = ((c3 * y + c2) * y + M_kg) * y - r
+        df = (3.0 * c3 * y + 2.0 * c2) * y + M_kg
+        step = f / df
+        y -= step
+        if step <= 1e-15 * y or step <= 1e-300:
+            break
+    return math.copysign(y, R_N)
+
+
+def validate_pack(p: Pack) -> None:
+    """Refuse parameter sets that are unphysical or make the ü solve non-unique; one line saying which and why."""
+    src = p.source
+
+    def bad(what: str, why: str):
+        raise PackmjError(f"{src}: {what}: {why}")
+
+    if not (isinstance(p.mass_kg, float) and math.isfinite(p.mass_kg) and p.mass_kg > 0):
+        bad(f"[pack] mass_kg = {p.mass_kg!r}", "expected a finite mass > 0 kg")
+    J = np.array(p.inertia_kgm2, dtype=float)
+    if J.shape != (3, 3) or not np.all(np.isfinite(J)):
+        bad("[pack] inertia_kgm2", "expected a 3x3 matrix of finite numbers (kg m^2)")
+    if not np.allclose(J, J.T, rtol=1e-9, atol=1e-12):
+        bad("[pack] inertia_kgm2", "matrix is not symmetric")
+    ev = np.linalg.eigvalsh(J)
+    if ev[0] <= 0:
+        bad("[pack] inertia_kgm2", f"not positive definite (principal moments {ev.round(6).tolist()} kg m^2)")
+    if ev[0] + ev[1] < ev[2] * (1 - 1e-9):
+        bad("[pack] inertia_kgm2", f"principal moments {ev.round(6).tolist()} violate the triangle inequality "
+            "(no rigid body has them)")
+    d = np.array(p.com_offset_m, dtype=float)
+    if d.shape != (3,) or not np.all(np.isfinite(d)):
+        bad("[pack] com_offset_m", "expected 3 finite numbers (m)")
+    if np.linalg.norm(d) > 2.0:
+        bad(f"[pack] com_offset_m = {d.tolist()}", "pack CoM more than 2 m from the trunk CoM; expected metres")
+
+    s = p.suspension
+    for name in "abc":
+        v = getattr(s, name)
+        if len(v) != 3 or not all(isinstance(x, float) and math.isfinite(x) for x in v):
+            bad(f"[suspension] {name} = {list(v)!r}", "expected 3 finite numbers")
+    a1, a2, a3 = s.a
+    b1, b2, b3 = s.b
+    c1, c2, c3 = s.c
+    # Inertial terms: the ü solve has one root iff (m + c1) > 0, c2 >= 0, c3 >= 0 (strictly increasing cubic).
+    if p.mass_kg + c1 <= 0:
+        bad(f"[suspension] c1 = {c1} kg", f"m + c1 = {p.mass_kg + c1:g} kg must be > 0, else ü is not unique")
+    if c2 < 0:
+        bad(f"[suspension] c2 = {c2} kg s^2/m", "must be >= 0, else the implicit ü equation can have several roots")
+    if c3 < 0:
+        bad(f"[suspension] c3 = {c3} kg s^4/m^2", "must be >= 0, else the implicit ü equation can have several roots")
+    # Elastic: stiffness dF/du = a1 + 2 a2 |u| + 3 a3 u^2 > 0 for all u (one static equilibrium, restoring force).
+    if a1 <= 0:
+        bad(f"[suspension] a1 = {a1} N/m", "must be > 0: the suspension must resist small displacements")
+    if a3 < 0:
+        bad(f"[suspension] a3 = {a3} N/m^3", "must be >= 0, else the suspension softens to a negative stiffness")
+    if a2 < 0 and a2 * a2 >= 3 * a1 * a3:
+        bad(f"[suspension] a2 = {a2} N/m^2", "with this a1, a3 the stiffness a1 + 2 a2|u| + 3 a3 u^2 turns negative")
+    # Damping: dissipated power u_dot * F_pd = u_dot^2 (b1 + b2|u_dot| + b3 u_dot^2) >= 0 for all u_dot.
+    if b1 < 0:
+        bad(f"[suspension] b1 = {b1} N s/m", "must be >= 0: negative damping adds energy")
+    if b3 < 0:
+        bad(f"[suspension] b3 = {b3} N s^3/m^3", "must be >= 0: negative damping adds energy at speed")
+    if b2 < 0 and b2 * b2 > 4 * b1 * b3:
+        bad(f"[suspension] b2 = {b2} N s^2/m^2", "with this b1, b3 the damping force reverses at some speed")
+
+
+# --------------------------------------------------------------------------------------------- TOML file
+_PACK_KEYS = {"mass_kg", "inertia_kgm2", "com_offset_m"}
+_SUSP_KEYS = {"a", "b", "c"}
+
+
+def _as_float(v, where: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise PackmjError(f"{where}: expected a number, got {type(v).__name__} {v!r}")
+    return float(v)
+
+
+def _as_triple(v, where: str) -> tuple[float, float, float]:
+    if not isinstance(v, list) or len(v) != 3:
+        raise PackmjError(f"{where}: expected a list of 3 numbers, got {v!r}")
+    return tuple(_as_float(x, f"{where}[{i}]") for i, x in enumerate(v))
+
+
+def pack_from_dict(doc: dict, source: str = "<pack>") -> Pack:
+    """Build a Pack from the parsed TOML document; unknown sections and keys are errors."""
+    extra = set(doc) - {"pack", "suspension"}
+    if extra:
+        raise PackmjError(f"{source}: unknown section [{sorted(extra)[0]}]; expected [pack] and [suspension]")
+    for sec, keys in (("pack", _PACK_KEYS), ("suspension", _SUSP_KEYS)):
+        if sec not in doc or not isinstance(doc[sec], dict):
+            raise PackmjError(f"{source}: missing section [{sec}]")
+        unknown = set(doc[sec]) - keys
+        if unknown:
+            raise PackmjError(f"{source}: unknown key [{sec}] {sorted(unknown)[0]!r}; expected {sorted(keys)}")
+        missing = keys - set(doc[sec])
+        if missing:
+            raise PackmjError(f"{source}: missing key [{sec}] {sorted(missing)[0]!r}")
+    pk, sp = doc["pack"], doc["suspension"]
+    J = pk["inertia_kgm2"]
+    if not isinstance(J, list) or len(J) != 3:
+        raise PackmjError(f"{source}: [pack] inertia_kgm2: expected a 3x3 list of lists (kg m^2)")
+    J = tuple(_as_triple(row, f"{source}: [pack] inertia_kgm2[{i}]") for i, row in enumerate(J))
+    return Pack(
+        mass_kg=_as_float(pk["mass_kg"], f"{source}: [pack] mass_kg"),
+        inertia_kgm2=J,
+        com_offset_m=_as_triple(pk["com_offset_m"], f"{source}: [pack] com_offset_m"),
+        suspension=Suspension(*(_as_triple(sp[k], f"{source}: [suspension] {k}") for k in "abc")),
+        source=source,
+    )
+
+
+def load_pack(path: str | Path) -> Pack:
+    """Read a pack TOML file (see README "Pack file")."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as e:
+        raise PackmjError(f"{path}: cannot read pack file ({e.strerror})") from None
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise PackmjError(f"{path}: not valid TOML ({e})") from None
+    return pack_from_dict(doc, source=str(path))
+
+
+def pack_to_toml(p: Pack, header: str = "") -> str:
+    """TOML text that load_pack reads back to an equal Pack."""
+    f = repr
+
+    def row(v):
+        return "[" + ", ".join(f(float(x)) for x in v) + "]"
+
+    lines = [f"# {h}" for h in header.splitlines()] if header else []
+    lines += [
+        "[pack]",
+        f"mass_kg = {f(p.mass_kg)}",
+        "inertia_kgm2 = [" + ", ".join(row(r) for r in p.inertia_kgm2) + "]  # about the pack CoM, pack axes",
+        f"com_offset_m = {row(p.com_offset_m)}  # d: pack CoM rel. trunk CoM, trunk axes, unloaded",
+        "",
+        "[suspension]",
+    ]
+    for k in "abc":
+        units = ", ".join(f"{k}{i + 1} {u}" for i, u in enumerate(_UNITS[k]))
+        lines.append(f"{k} = {row(getattr(p.suspension, k))}  # {units}")
+    return "\n".join(lines) + "\n"
+
+
+def default_pack() -> Pack:
+    """The documented default pack: 11.5 kg (the paper's light load), suspension values are *estimates*.
+
+    Inertia: uniform box 0.20 m deep (x) x 0.50 m tall (y) x 0.35 m wide (z). d: CoM 0.22 m behind and
+    0.05 m above the trunk CoM. Suspension: no published a1..c3 exist; a1 = 6 kN/m and b1 = 120 N s/m
+    (damping ratio ~0.22) invert the paper's ~20 mm relative-displacement fluctuation at 1.6 m/s; the
+    nonlinear and inertial terms are small, plausible values so that every term is exercised.
+    """
+    from importlib.resources import files
+
+    text = (files("packmj.models") / "default_pack.toml").read_text(encoding="utf-8")
+    return pack_from_dict(tomllib.loads(text), source="default_pack.toml")

@@ -1,0 +1,95 @@
+"""PackResponse: what an engine returns, and the simulate output table (column names are an interface)."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .errors import PackmjError
+
+#: The simulate output columns, in order (README "simulate output"). More may follow them.
+OUTPUT_COLUMNS = (
+    "time_s", "u_m", "u_dot_mps", "u_ddot_mps2",
+    "Fp_x_N", "Fp_y_N", "Fp_z_N", "Mp_x_Nm", "Mp_y_Nm", "Mp_z_Nm",
+    "Fpack_x_N", "Fpack_y_N", "Fpack_z_N", "Mpack_x_Nm", "Mpack_y_Nm", "Mpack_z_Nm",
+)
+#: Extra columns: the split of Fp_y_N into its suspension parts (they sum to Fp_y_N).
+SPLIT_COLUMNS = ("Fp_y_elastic_N", "Fp_y_damping_N", "Fp_y_inertial_N")
+
+
+@dataclass(frozen=True)
+class PackResponse:
+    """Pack response to a prescribed trunk motion. Every array is time-first: (N,) or (N, 3).
+
+    u_m, u_dot_mps, u_ddot_mps2: slide of the pack CoM along +y_t relative to its unloaded position d.
+    Fp_N, Mp_Nm: force and moment of the bearer on the pack, at the pack CoM, pack axes (eq. 9, 4b).
+    Fpack_N, Mpack_Nm: force and moment of the pack on the trunk, about the trunk CoM, trunk axes (eq. 10).
+    Fp_y_elastic_N, Fp_y_damping_N, Fp_y_inertial_N: -F_pe, -F_pd, -F_pi; they sum to Fp_N[:, 1].
+    info: engine name, step size, steady-state statistics, tracking error, ...
+    """
+
+    time_s: np.ndarray
+    u_m: np.ndarray
+    u_dot_mps: np.ndarray
+    u_ddot_mps2: np.ndarray
+    Fp_N: np.ndarray
+    Mp_Nm: np.ndarray
+    Fpack_N: np.ndarray
+    Mpack_Nm: np.ndarray
+    Fp_y_elastic_N: np.ndarray
+    Fp_y_damping_N: np.ndarray
+    Fp_y_inertial_N: np.ndarray
+    info: dict = field(default_factory=dict, compare=False)
+
+    @property
+    def final_state(self) -> tuple[float, float]:
+        """(u_m, u_dot_mps) at the last sample."""
+        return float(self.u_m[-1]), float(self.u_dot_mps[-1])
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """Every output column by name (OUTPUT_COLUMNS then SPLIT_COLUMNS)."""
+        out = {"time_s": self.time_s, "u_m": self.u_m, "u_dot_mps": self.u_dot_mps, "u_ddot_mps2": self.u_ddot_mps2}
+        for base, arr, unit in (("Fp", self.Fp_N, "N"), ("Mp", self.Mp_Nm, "Nm"),
+                                ("Fpack", self.Fpack_N, "N"), ("Mpack", self.Mpack_Nm, "Nm")):
+            for i, ax in enumerate("xyz"):
+                out[f"{base}_{ax}_{unit}"] = arr[:, i]
+        out.update(Fp_y_elastic_N=self.Fp_y_elastic_N, Fp_y_damping_N=self.Fp_y_damping_N,
+                   Fp_y_inertial_N=self.Fp_y_inertial_N)
+        return out
+
+    def to_frame(self) -> pd.DataFrame:
+        cols = self.columns()
+        return pd.DataFrame({k: cols[k] for k in OUTPUT_COLUMNS + SPLIT_COLUMNS})
+
+
+def check_finite(resp_arrays: dict[str, np.ndarray], where: str) -> None:
+    for k, v in resp_arrays.items():
+        if not np.all(np.isfinite(v)):
+            i = int(np.argmax(~np.isfinite(np.asarray(v)).reshape(len(v), -1).all(axis=1)))
+            raise PackmjError(f"{where}: {k} is not finite at sample {i}: the solution diverged")
+
+
+def write_atomic(path: str | Path, write) -> None:
+    """Call ``write(tmp_path)`` then rename onto ``path``: readers never see a partial file."""
+    path = Path(path)
+    if path.parent and not path.parent.exists():
+        raise PackmjError(f"{path}: output folder {path.parent} does not exist")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_response_csv(resp: PackResponse, path: str | Path) -> None:
+    """Write the simulate output table, atomically. Floats with 17 significant digits (round-trip exact)."""
+    df = resp.to_frame()
+    write_atomic(path, lambda tmp: df.to_csv(tmp, index=False, float_format="%.17g"))
