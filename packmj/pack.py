@@ -37,6 +37,20 @@ def _signed_cubic(p: tuple[float, float, float], x):
     return x * (p[0] + p[1] * np.abs(x) + p[2] * x * x)
 
 
+def _floats(v, what: str, source: str = "<pack>"):
+    """float or tuple of floats from numbers; PackmjError naming the field otherwise."""
+    try:
+        if np.ndim(v) == 0:
+            if isinstance(v, (bool, str)):
+                raise TypeError
+            return float(v)
+        if any(isinstance(x, (bool, str)) for x in v):
+            raise TypeError
+        return tuple(float(x) for x in v)
+    except (TypeError, ValueError):
+        raise PackmjError(f"{source}: {what} = {v!r}: expected numbers") from None
+
+
 @dataclass(frozen=True)
 class Suspension:
     """Cubic pack suspension, eq. (7). Force on the pack along y_t is -(elastic + damping + inertial).
@@ -49,6 +63,10 @@ class Suspension:
     a: tuple[float, float, float]
     b: tuple[float, float, float]
     c: tuple[float, float, float]
+
+    def __post_init__(self):
+        for k in "abc":
+            object.__setattr__(self, k, _floats(getattr(self, k), f"[suspension] {k}"))
 
     def elastic_N(self, u_m):
         """F_pe = a3 u^3 + sign(u) a2 u^2 + a1 u."""
@@ -74,6 +92,10 @@ class Pack:
     source: str = field(default="<pack>", compare=False)
 
     def __post_init__(self):
+        object.__setattr__(self, "mass_kg", _floats(self.mass_kg, "[pack] mass_kg", self.source))
+        object.__setattr__(self, "inertia_kgm2", tuple(_floats(r, "[pack] inertia_kgm2", self.source)
+                                                        for r in self.inertia_kgm2))
+        object.__setattr__(self, "com_offset_m", _floats(self.com_offset_m, "[pack] com_offset_m", self.source))
         validate_pack(self)
 
     @property
@@ -103,7 +125,7 @@ class Pack:
             return 0.0
         hi = abs(target) / self.suspension.a[0] * 1.01 + 1e-12
         s = math.copysign(1.0, target)
-        return brentq(lambda u: self.suspension.elastic_N(u) - target, 0.0, s * hi, xtol=1e-16, rtol=4e-16)
+        return brentq(lambda u: self.suspension.elastic_N(u) - target, 0.0, s * hi, xtol=1e-16, rtol=1e-15)
 
 
 def solve_u_ddot(R_N: float, M_kg: float, c2: float, c3: float) -> float:
@@ -269,9 +291,9 @@ def default_pack() -> Pack:
     """The documented default pack: 11.5 kg (the paper's light load), suspension values are *estimates*.
 
     Inertia: uniform box 0.20 m deep (x) x 0.50 m tall (y) x 0.35 m wide (z). d: CoM 0.22 m behind and
-    0.05 m above the trunk CoM. Suspension: no published a1..c3 exist; a1 = 6 kN/m and b1 = 120 N s/m
-    (damping ratio ~0.22) invert the paper's ~20 mm relative-displacement fluctuation at 1.6 m/s; the
-    nonlinear and inertial terms are small, plausible values so that every term is exercised.
+    0.05 m above the trunk CoM. Suspension: no published a1..c3 exist; a1 = 4.5 kN/m and b1 = 120 N s/m
+    (damping ratio ~0.26) with mild stiffening give the paper's ~20 mm fluctuation of u for the default
+    gait at 1.6 m/s; the inertial terms are small plausible values so that every term is exercised.
     """
     from importlib.resources import files
 

@@ -1,0 +1,78 @@
+"""``packmj demo``: the default pack on the default walking gait, from rest and in periodic steady state."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .errors import PackmjError
+from .gait import WalkingGait, walking_trunk_motion
+from .pack import default_pack, pack_to_toml
+from .response import write_atomic, write_response_csv
+from .simulate import make_engine
+from .steady import steady_state_paper, steady_state_shooting
+
+
+def _range(a) -> list[float]:
+    return [float(np.min(a)), float(np.max(a))]
+
+
+def run_demo(out: Path, *, n_cycles: int = 10) -> dict:
+    """Run the demo into folder ``out`` (created); returns the summary it prints and writes."""
+    if out.exists() and not out.is_dir():
+        raise PackmjError(f"{out}: exists and is not a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    gait = WalkingGait()
+    pack = default_pack()
+    t_start = time.perf_counter()
+    trunk = walking_trunk_motion(gait, n_cycles=n_cycles)
+    resp = make_engine(pack, trunk, "mujoco").run()
+    ref = make_engine(pack, trunk, "analytic").run()
+    cycle = walking_trunk_motion(gait, n_cycles=1, periodic=True)
+    eng = make_engine(pack, cycle, "mujoco")
+    ss_paper = steady_state_paper(eng)
+    ss_fast = steady_state_shooting(eng)
+    wall = time.perf_counter() - t_start
+    ss = ss_fast.response
+    rel = max(float(np.max(np.abs(a - b)) / np.max(np.abs(b)))
+              for a, b in ((resp.u_m, ref.u_m), (resp.Fp_N, ref.Fp_N), (resp.Mpack_Nm, ref.Mpack_Nm)))
+    summary = {
+        "gait": {"speed_mps": gait.speed_mps, "step_frequency_hz": gait.step_frequency_hz,
+                 "stride_period_s": gait.stride_period_s, "strides": n_cycles},
+        "pack_mass_kg": pack.mass_kg,
+        "from_rest": {"u_range_m": _range(resp.u_m), "Fp_y_range_N": _range(resp.Fp_N[:, 1])},
+        "steady_state": {
+            "u_range_m": _range(ss.u_m), "u_fluctuation_m": float(np.ptp(ss.u_m)),
+            "Fp_x_range_N": _range(ss.Fp_N[:, 0]), "Fp_y_range_N": _range(ss.Fp_N[:, 1]),
+            "Fp_z_range_N": _range(ss.Fp_N[:, 2]), "Mpack_x_range_Nm": _range(ss.Mpack_Nm[:, 0]),
+            "Mpack_z_range_Nm": _range(ss.Mpack_Nm[:, 2]),
+            "cycles_paper_method": ss_paper.cycles, "cycles_shooting": ss_fast.cycles,
+            "methods_max_state_difference": float(max(abs(ss_paper.x0[0] - ss_fast.x0[0]),
+                                                      abs(ss_paper.x0[1] - ss_fast.x0[1]))),
+        },
+        "mujoco_vs_analytic_max_relative_difference": rel,
+        "native_drive": bool(resp.info["native_drive"]),
+        "wall_time_s": wall,
+    }
+    write_atomic(out / "trunk_motion.csv", lambda t: trunk.table().to_csv(t, index=False, float_format="%.17g"))
+    write_atomic(out / "pack.toml", lambda t: Path(t).write_text(pack_to_toml(pack, "packmj default pack")))
+    write_response_csv(resp, out / "response.csv")
+    write_response_csv(ss, out / "steady_state.csv")
+    write_atomic(out / "summary.json", lambda t: Path(t).write_text(json.dumps(summary, indent=2) + "\n"))
+    s = summary["steady_state"]
+    print(f"packmj demo: {pack.mass_kg} kg pack, walking {gait.speed_mps} m/s at {gait.step_frequency_hz} steps/s, "
+          f"{n_cycles} strides ({wall:.2f} s wall)")
+    print(f"  from rest:     u {1e3 * resp.u_m.min():7.2f} .. {1e3 * resp.u_m.max():6.2f} mm")
+    print(f"  steady state:  u {1e3 * s['u_range_m'][0]:7.2f} .. {1e3 * s['u_range_m'][1]:6.2f} mm "
+          f"(fluctuation {1e3 * s['u_fluctuation_m']:.1f} mm)")
+    for k, name in (("Fp_x_range_N", "Fp_x"), ("Fp_y_range_N", "Fp_y"), ("Fp_z_range_N", "Fp_z")):
+        print(f"                 {name} {s[k][0]:7.1f} .. {s[k][1]:6.1f} N")
+    print(f"  cycles to steady state: paper method {s['cycles_paper_method']}, Newton shooting "
+          f"{s['cycles_shooting']} (states agree to {s['methods_max_state_difference']:.1e})")
+    print(f"  MuJoCo vs analytic engine: max relative difference {rel:.1e}"
+          f"{'' if summary['native_drive'] else ' (Python callback: no C compiler)'}")
+    print(f"outputs in {out.resolve()}/: trunk_motion.csv pack.toml response.csv steady_state.csv summary.json")
+    return summary

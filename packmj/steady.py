@@ -1,0 +1,115 @@
+"""Periodic steady state of the pack for one gait cycle repeated.
+
+Two methods, both on any engine (``run(u0, u_dot0) -> PackResponse`` over exactly one cycle):
+
+- ``paper``: the paper's method. Integrate from u = u_dot = 0, cycle after cycle, until the state at the start and
+  the end of a cycle agree within ``tol`` (1e-6 in the paper; max-norm over (u in m, u_dot in m/s)).
+- ``shooting``: Newton on the cycle map P(x0) - x0 = 0. The Jacobian dP/dx0 is the monodromy matrix of the
+  variational equation of the corrected eq. (8) linearised along the cycle just simulated (integrated with
+  scipy from that cycle's own samples; no extra engine cycles). Starts from the static sag under the mean
+  load. Converges quadratically: typically 2-3 cycles.
+
+Both stop on the same test: a simulated cycle whose end state equals its start state within ``tol``; that cycle
+is the periodic solution returned.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.integrate import solve_ivp
+from scipy.interpolate import make_interp_spline
+
+from .analytic import forcing_terms
+from .errors import PackmjError
+from .pack import Pack
+from .response import PackResponse
+from .trunk import TrunkMotion
+
+#: The paper's steady-state tolerance on the cycle start/end state.
+STEADY_TOL = 1e-6
+
+
+@dataclass(frozen=True)
+class SteadyState:
+    """Periodic solution over one cycle and how it was found."""
+
+    response: PackResponse  # the cycle whose end state equals its start state within tol
+    x0: tuple[float, float]  # (u_m, u_dot_mps) at the cycle start
+    cycles: int  # engine cycles simulated, the last one included
+    residual: float  # max |P(x0) - x0| of the returned cycle
+    method: str
+    history: tuple[float, ...]  # residual of every cycle simulated
+
+
+def _residual(resp: PackResponse, x0) -> float:
+    xe = resp.final_state
+    return max(abs(xe[0] - x0[0]), abs(xe[1] - x0[1]))
+
+
+def _finish(resp, x0, cycles, res, method, hist) -> SteadyState:
+    resp.info.update(steady_state_method=method, steady_state_cycles=cycles, steady_state_residual=res)
+    return SteadyState(resp, (float(x0[0]), float(x0[1])), cycles, res, method, tuple(hist))
+
+
+def steady_state_paper(engine, *, tol: float = STEADY_TOL, max_cycles: int = 500) -> SteadyState:
+    """The paper's method: from rest, repeat the cycle until its start and end states agree within tol."""
+    x = (0.0, 0.0)
+    hist = []
+    for k in range(1, max_cycles + 1):
+        resp = engine.run(*x)
+        res = _residual(resp, x)
+        hist.append(res)
+        if res < tol:
+            return _finish(resp, x, k, res, "paper", hist)
+        x = resp.final_state
+    raise PackmjError(f"steady state (paper method): not periodic after {max_cycles} cycles "
+                      f"(last residual {hist[-1]:.3g}, tolerance {tol:g}); is the suspension damped (b1 > 0)?")
+
+
+def monodromy(pack: Pack, trunk: TrunkMotion, resp: PackResponse) -> np.ndarray:
+    """d(x_end)/d(x_start) for x = (u, u_dot), linearising the corrected eq. (8) along ``resp``. (2, 2)."""
+    s, m = pack.suspension, pack.mass_kg
+    a1, a2, a3 = s.a
+    b1, b2, b3 = s.b
+    c1, c2, c3 = s.c
+    _, kw = forcing_terms(pack, trunk.evaluate(trunk.t0_s + trunk.dt_s * np.arange(trunk.n)))
+    u, ud, udd = resp.u_m, resp.u_dot_mps, resp.u_ddot_mps2
+    ku = a1 + 2 * a2 * np.abs(u) + 3 * a3 * u * u - m * kw  # d/du of F_pe(u) - m kw u
+    kd = b1 + 2 * b2 * np.abs(ud) + 3 * b3 * ud * ud  # d/du_dot of F_pd
+    gi = m + c1 + 2 * c2 * np.abs(udd) + 3 * c3 * udd * udd  # d/du_ddot of (m u_ddot + F_pi)
+    t = trunk.t0_s + trunk.dt_s * np.arange(trunk.n)
+    coef = make_interp_spline(t, np.column_stack([ku / gi, kd / gi]), k=1)
+
+    def rhs(tt, y):
+        p, q = coef(tt)
+        Y = y.reshape(2, 2)
+        return np.array([Y[1], -p * Y[0] - q * Y[1]]).ravel()
+
+    sol = solve_ivp(rhs, (t[0], t[-1]), np.eye(2).ravel(), rtol=1e-8, atol=1e-10, max_step=trunk.dt_s * 4)
+    return sol.y[:, -1].reshape(2, 2)
+
+
+def steady_state_shooting(engine, *, tol: float = STEADY_TOL, max_cycles: int = 30) -> SteadyState:
+    """Newton shooting on the cycle map with the monodromy Jacobian; see the module docstring."""
+    pack, trunk = engine.pack, engine.trunk
+    A0, _ = forcing_terms(pack, trunk.evaluate(trunk.t0_s + trunk.dt_s * np.arange(trunk.n - 1)))
+    x = np.array([pack.static_sag_m(-float(np.mean(A0))), 0.0])  # static sag under the mean load
+    hist = []
+    best = None
+    for k in range(1, max_cycles + 1):
+        resp = engine.run(*x)
+        F = np.array(resp.final_state) - x
+        res = float(np.max(np.abs(F)))
+        hist.append(res)
+        if res < tol:
+            return _finish(resp, x, k, res, "shooting", hist)
+        if best is not None and res > best[0]:
+            x = best[1] + 0.5 * (x - best[1])  # Newton overshot: halve the step back towards the best point
+            continue
+        best = (res, x.copy())
+        J = monodromy(pack, trunk, resp) - np.eye(2)
+        x = x - np.linalg.solve(J, F)
+    raise PackmjError(f"steady state (shooting): no periodic solution after {max_cycles} cycles "
+                      f"(last residual {hist[-1]:.3g}, tolerance {tol:g}); is the suspension damped (b1 > 0)?")
