@@ -176,23 +176,34 @@ class AnalyticEngine:
         return np.array(us), np.array(uds)
 
     def _dop853(self, u: float, ud: float):
+        """scipy DOP853, one sample interval at a time (the spline knots), with the forcing A0, kw represented
+        inside each interval by degree-15 Chebyshev interpolants (the splines are analytic between knots, so
+        this is exact to rounding) to avoid evaluating the rotation spline at every right-hand-side call."""
+        from numpy.polynomial import chebyshev as C
         from scipy.integrate import solve_ivp
 
-        tr = self.trunk
+        tr, K = self.trunk, 16
+        t = tr.t0_s + tr.dt_s * np.arange(tr.n)
+        xk = np.cos(np.pi * (np.arange(K) + 0.5) / K)  # Chebyshev nodes on [-1, 1]
+        mid, half = 0.5 * (t[1:] + t[:-1]), 0.5 * tr.dt_s
+        A0, kw = forcing_terms(self.pack, tr.evaluate((mid[:, None] + half * xk[None, :]).ravel()), self.g)
+        cA = C.chebfit(xk, A0.reshape(-1, K).T, K - 1)  # (K, n-1)
+        ck = C.chebfit(xk, kw.reshape(-1, K).T, K - 1)
+        us, uds = [u], [ud]
+        x = [u, ud]
+        for i in range(tr.n - 1):
+            ca, cw, tm = cA[:, i], ck[:, i], mid[i]
 
-        def rhs(t, x):
-            A0, kw = forcing_terms(self.pack, tr.evaluate([min(max(t, tr.t0_s), tr.t_end_s)]), self.g)
-            return [x[1], self._accel(x[0], x[1], float(A0[0]), float(kw[0]))]
+            def rhs(tt, y, ca=ca, cw=cw, tm=tm):
+                s = (tt - tm) / half
+                return [y[1], self._accel(y[0], y[1], float(C.chebval(s, ca)), float(C.chebval(s, cw)))]
 
-        def leave(t, x):
-            return U_LIMIT_M - abs(x[0])
-
-        leave.terminal = True
-        t_eval = tr.t0_s + tr.dt_s * np.arange(tr.n)
-        sol = solve_ivp(rhs, (t_eval[0], t_eval[-1]), [u, ud], method="DOP853", t_eval=t_eval, rtol=self.rtol,
-                        atol=self.rtol * 1e-3, max_step=tr.dt_s, events=leave)
-        if sol.status == 1:
-            raise divergence_error(self.name, float(sol.t_events[0][0]), U_LIMIT_M)
-        if not sol.success:
-            raise PackmjError(f"analytic engine: DOP853 failed ({sol.message})")
-        return sol.y[0], sol.y[1]
+            sol = solve_ivp(rhs, (t[i], t[i + 1]), x, method="DOP853", rtol=self.rtol, atol=self.rtol * 1e-3)
+            if not sol.success:
+                raise PackmjError(f"analytic engine: DOP853 failed ({sol.message})")
+            x = [float(sol.y[0, -1]), float(sol.y[1, -1])]
+            if not abs(x[0]) <= U_LIMIT_M:
+                raise divergence_error(self.name, float(t[i + 1]), x[0])
+            us.append(x[0])
+            uds.append(x[1])
+        return np.array(us), np.array(uds)
