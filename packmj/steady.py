@@ -5,8 +5,8 @@ Two methods, both on any engine (``run(u0, u_dot0) -> PackResponse`` over exactl
 - ``paper``: the paper's method. Integrate from u = u_dot = 0, cycle after cycle, until the state at the start and
   the end of a cycle agree within ``tol`` (1e-6 in the paper; max-norm over (u in m, u_dot in m/s)).
 - ``shooting``: Newton on the cycle map P(x0) - x0 = 0. The Jacobian dP/dx0 is the monodromy matrix of the
-  variational equation of the corrected eq. (8) linearised along the cycle just simulated (integrated with
-  scipy from that cycle's own samples; no extra engine cycles). Starts from the static sag under the mean
+  variational equation of the corrected eq. (8) linearised along the cycle just simulated (from that cycle's
+  own samples, a product of 2x2 matrix exponentials; no extra engine cycles). Starts from the static sag under the mean
   load. Converges quadratically: typically 2-3 cycles.
 
 Both stop on the same test: a simulated cycle whose end state equals its start state within ``tol``; that cycle
@@ -18,8 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.integrate import solve_ivp
-from scipy.interpolate import make_interp_spline
+from scipy.linalg import expm
 
 from .analytic import forcing_terms
 from .errors import PackmjError
@@ -79,16 +78,17 @@ def monodromy(pack: Pack, trunk: TrunkMotion, resp: PackResponse) -> np.ndarray:
     ku = a1 + 2 * a2 * np.abs(u) + 3 * a3 * u * u - m * kw  # d/du of F_pe(u) - m kw u
     kd = b1 + 2 * b2 * np.abs(ud) + 3 * b3 * ud * ud  # d/du_dot of F_pd
     gi = m + c1 + 2 * c2 * np.abs(udd) + 3 * c3 * udd * udd  # d/du_ddot of (m u_ddot + F_pi)
-    t = trunk.t0_s + trunk.dt_s * np.arange(trunk.n)
-    coef = make_interp_spline(t, np.column_stack([ku / gi, kd / gi]), k=1)
-
-    def rhs(tt, y):
-        p, q = coef(tt)
-        Y = y.reshape(2, 2)
-        return np.array([Y[1], -p * Y[0] - q * Y[1]]).ravel()
-
-    sol = solve_ivp(rhs, (t[0], t[-1]), np.eye(2).ravel(), rtol=1e-8, atol=1e-10, max_step=trunk.dt_s * 4)
-    return sol.y[:, -1].reshape(2, 2)
+    # Product of per-interval transition matrices expm(A dt), A = [[0, 1], [-p, -q]] at interval midpoints:
+    # second order in dt, ample for a Newton Jacobian, and cheap next to one engine cycle.
+    p = 0.5 * (ku[1:] + ku[:-1]) / (0.5 * (gi[1:] + gi[:-1]))
+    q = 0.5 * (kd[1:] + kd[:-1]) / (0.5 * (gi[1:] + gi[:-1]))
+    A = np.zeros((len(p), 2, 2))
+    A[:, 0, 1] = 1.0
+    A[:, 1, 0], A[:, 1, 1] = -p, -q
+    Phi = np.eye(2)
+    for E in expm(A * trunk.dt_s):
+        Phi = E @ Phi
+    return Phi
 
 
 def steady_state_shooting(engine, *, tol: float = STEADY_TOL, max_cycles: int = 30) -> SteadyState:

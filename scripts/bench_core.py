@@ -1,0 +1,88 @@
+"""Benchmark of the core MuJoCo drive (issue: core physics). Prints figures and ratios from one run.
+
+- bare RK4 loop: ``mujoco.mj_step(m, d, nstep)`` on the same model, no callback (MuJoCo's own C loop)
+- packmj drive: the compiled computed-torque + suspension callback and stepping loop (``MujocoEngine``)
+- Python-callback drive: the same algorithm as a Python ``mjcb_control`` (the fallback without a C compiler)
+- whole ``MujocoEngine.run`` including the per-sample read-out, and the analytic engine, for scale
+- cycles to steady state of the paper's method and of Newton shooting (default pack, default gait)
+
+Usage: python scripts/bench_core.py [--seconds 15]
+"""
+
+import argparse
+import time
+
+import mujoco
+import numpy as np
+
+import packmj as pm
+from packmj.engine import MujocoEngine, build_model
+from packmj.steady import steady_state_paper, steady_state_shooting
+
+
+def best_of(fn, repeat=5):
+    ts = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return min(ts)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=15.0, help="simulated walking time")
+    args = ap.parse_args()
+    pack = pm.default_pack()
+    gait = pm.WalkingGait()
+    n_cycles = max(1, int(round(args.seconds / gait.stride_period_s)))
+    trunk = pm.walking_trunk_motion(gait, n_cycles=n_cycles)
+    eng = MujocoEngine(pack, trunk)
+    nstep, sim_s = eng.nstep, trunk.t_end_s - trunk.t0_s
+
+    m = build_model(pack, timestep_s=eng.h_s)
+    d = mujoco.MjData(m)
+    t_bare = best_of(lambda: (mujoco.mj_resetData(m, d), mujoco.mj_step(m, d, nstep)))
+
+    if eng.lib is None:
+        raise SystemExit("compiled drive unavailable (no C compiler): the drive figure would be the fallback's")
+
+    def drive():
+        with eng._drive():
+            eng._integrate(0.0, 0.0)
+
+    t_drive = best_of(drive)
+    py = MujocoEngine(pack, pm.walking_trunk_motion(gait, n_cycles=1), native_drive=False)
+
+    def py_drive():
+        with py._drive():
+            py._integrate(0.0, 0.0)
+
+    t_py = best_of(py_drive, repeat=2) * nstep / py.nstep
+    t_run = best_of(eng.run, repeat=3)
+    t_setup = best_of(lambda: MujocoEngine(pack, trunk), repeat=3)
+    t_analytic = best_of(lambda: pm.make_engine(pack, trunk, "analytic").run(), repeat=2)
+
+    cyc = pm.walking_trunk_motion(gait, n_cycles=1, periodic=True)
+    ce = MujocoEngine(pack, cyc)
+    paper, fast = steady_state_paper(ce), steady_state_shooting(ce)
+    t_paper, t_fast = best_of(lambda: steady_state_paper(ce), 3), best_of(lambda: steady_state_shooting(ce), 3)
+
+    us = lambda t: 1e6 * t / nstep  # noqa: E731
+    print(f"model: trunk free joint + pack slide, RK4, dt = {eng.h_s * 1e3:.3f} ms, {nstep} steps "
+          f"({sim_s:.1f} s of walking)")
+    print(f"{'variant':44s} {'us/step':>9s} {'sim-s/wall-s':>13s}")
+    for name, t in (("bare mj_step RK4 loop (no callback)", t_bare), ("packmj drive, compiled callback", t_drive),
+                    ("packmj drive, Python callback (fallback)", t_py)):
+        print(f"{name:44s} {us(t):9.2f} {sim_s / t:13.1f}")
+    print(f"ratio drive / bare = {t_drive / t_bare:.2f}   (target <= 1.5)")
+    print(f"ratio Python-callback drive / bare = {t_py / t_bare:.2f}")
+    print(f"MujocoEngine.run for {sim_s:.1f} s (drive + read-out at {trunk.n} samples): {t_run:.3f} s; "
+          f"engine set-up {t_setup:.3f} s; analytic engine {t_analytic:.3f} s")
+    print(f"cycles to steady state: paper method {paper.cycles} ({t_paper:.3f} s), "
+          f"Newton shooting {fast.cycles} ({t_fast:.3f} s)   (target <= 3 for shooting)")
+    print(f"steady states agree to {max(abs(paper.x0[0] - fast.x0[0]), abs(paper.x0[1] - fast.x0[1])):.1e}")
+
+
+if __name__ == "__main__":
+    main()
