@@ -137,3 +137,26 @@ def test_static_sag_solves_the_cubic(pack3d, engine, tilt_deg):
     assert u_eq < 0
     assert abs(r.u_m[-1] - u_eq) <= 1e-9 and abs(r.u_dot_mps[-1]) <= 1e-8
     np.testing.assert_allclose(r.Fp_N[-1, 1], -pack3d.mass_kg * g_y, rtol=1e-9)
+
+
+@pytest.mark.parametrize("native_drive", [None, False])
+def test_trunk_qacc_is_prescribed_at_any_stage_state(pack3d, trunk3d, native_drive):
+    """The callback's computed torque gives the prescribed trunk qacc for any pack state at any RK4 stage time
+    (full and half steps), not only along the simulated trajectory."""
+    import mujoco
+
+    eng = MujocoEngine(pack3d, trunk3d, native_drive=native_drive)
+    m, d = eng.model, eng.data
+    rng = np.random.default_rng(0)
+    with eng._drive():
+        for k in rng.integers(0, len(eng.qacc_ref), 40):
+            d.time = trunk3d.t0_s + 0.5 * eng.h_s * k
+            d.qpos[:7] = eng.qpos_ref[k // 2]
+            d.qvel[:6] = eng.qvel_ref[k // 2] + rng.normal(0, 0.1, 6)  # an RK4 stage state is off the reference
+            d.qpos[7], d.qvel[6] = rng.normal(0, 0.02), rng.normal(0, 0.2)
+            mujoco.mj_forward(m, d)
+            np.testing.assert_allclose(d.qacc[:6], eng.qacc_ref[k], rtol=0, atol=1e-10)
+            s = pack3d.suspension
+            x = d.qacc[6]  # the slide's qacc solves the implicit suspension law with MuJoCo's own dynamics
+            assert abs(d.qfrc_applied[6] + s.elastic_N(d.qpos[7]) + s.damping_N(d.qvel[6]) + s.inertial_N(x)
+                       - s.c[0] * x) < 1e-9
