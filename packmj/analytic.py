@@ -104,6 +104,8 @@ def pack_outputs(pack: Pack, ks: TrunkState, u, ud, *, g_mps2: float = G_MPS2, i
 
 def substeps(sample_dt_s: float, dt_max_s: float) -> int:
     """Integration steps per sample interval: the smallest n with sample_dt / n <= dt_max."""
+    if not (math.isfinite(dt_max_s) and dt_max_s > 0):
+        raise PackmjError(f"largest integration step {dt_max_s!r} s: expected a positive number of seconds")
     return max(1, int(math.ceil(sample_dt_s / dt_max_s * (1 - 1e-12))))
 
 

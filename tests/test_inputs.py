@@ -174,6 +174,13 @@ def test_missing_files_and_folders(files, capsys):
                    "does not exist")
 
 
+@pytest.mark.parametrize("dt", ["0", "-0.001", "nan"])
+def test_bad_step_size(files, capsys, dt):
+    d, tp, pp, _ = files
+    assert_refused(capsys, d / "o.csv", ["simulate", tp, "--pack", pp, "--out", d / "o.csv", "--dt-max", dt],
+                   "largest integration step")
+
+
 def test_pack_toml_round_trip():
     p = pm.default_pack()
     q = pm.pack.pack_from_dict(__import__("tomllib").loads(pm.pack_to_toml(p)))
