@@ -19,6 +19,7 @@ Equation of motion along y_t (eq. 8, corrected), with A0 and kw from the trunk m
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
@@ -31,6 +32,8 @@ from .trunk import TrunkMotion, TrunkState
 U_LIMIT_M = 0.5
 #: Default largest integration step, s.
 DT_MAX_S = 1e-3
+#: Most integration steps one run may take (the MuJoCo engine's reference tables need ~200 bytes a step).
+MAX_STEPS = 10_000_000
 
 
 def gravity_pack(R_trunk_to_world: np.ndarray, g_mps2: float = G_MPS2) -> np.ndarray:
@@ -109,6 +112,15 @@ def substeps(sample_dt_s: float, dt_max_s: float) -> int:
     return max(1, int(math.ceil(sample_dt_s / dt_max_s * (1 - 1e-12))))
 
 
+def check_step_count(n_intervals: int, n_sub: int, dt_max_s: float) -> int:
+    """Total integration steps; refuse runs whose reference tables would not fit in memory."""
+    nstep = n_intervals * n_sub
+    if nstep > MAX_STEPS:
+        raise PackmjError(f"the trunk table needs {nstep:.3g} integration steps at a largest step of {dt_max_s:g} s "
+                          f"(limit {MAX_STEPS:.0e}): increase the largest step (--dt-max) or split the table")
+    return nstep
+
+
 def divergence_error(engine: str, t: float, u: float) -> PackmjError:
     return PackmjError(f"{engine} engine: the pack solution diverges at t = {t:.4f} s (|u| = {abs(u):.3g} m, "
                        f"limit {U_LIMIT_M} m); check the suspension parameters and the trunk motion")
@@ -130,11 +142,11 @@ class AnalyticEngine:
         self.pack, self.trunk, self.method, self.rtol, self.g = pack, trunk, method, rtol, g_mps2
         self.n_sub = substeps(trunk.dt_s, dt_max_s)
         self.h_s = trunk.dt_s / self.n_sub
-        self.nstep = (trunk.n - 1) * self.n_sub
-        self._ks_samples = trunk.evaluate(trunk.t0_s + trunk.dt_s * np.arange(trunk.n))
+        self.nstep = check_step_count(trunk.n - 1, self.n_sub, dt_max_s)
+        self._ks_samples = trunk.at_samples()
         if method == "rk4":
-            t_half = trunk.t0_s + 0.5 * self.h_s * np.arange(2 * self.nstep + 1)
-            A0, kw = forcing_terms(pack, trunk.evaluate(t_half), g_mps2)
+            tau_half = 0.5 * self.h_s * np.arange(2 * self.nstep + 1)
+            A0, kw = forcing_terms(pack, trunk.evaluate_since_start(tau_half), g_mps2)
             self._A0, self._kw = A0.tolist(), kw.tolist()
 
     def _accel(self, u: float, ud: float, A0: float, kw: float) -> float:
@@ -152,7 +164,8 @@ class AnalyticEngine:
         else:
             u, ud = self._dop853(float(u0_m), float(udot0_mps))
         info = {"engine": self.name, "method": self.method, "dt_s": self.h_s if self.method == "rk4" else None}
-        return pack_outputs(self.pack, self._ks_samples, u, ud, g_mps2=self.g, info=info)
+        resp = pack_outputs(self.pack, self._ks_samples, u, ud, g_mps2=self.g, info=info)
+        return replace(resp, time_s=self.trunk.time_s.copy())  # the table's own sample times
 
     def _rk4(self, u: float, ud: float):
         A0, kw, h, f = self._A0, self._kw, self.h_s, self._accel
@@ -185,10 +198,11 @@ class AnalyticEngine:
         from scipy.integrate import solve_ivp
 
         tr, K = self.trunk, 16
-        t = tr.t0_s + tr.dt_s * np.arange(tr.n)
+        t = tr.dt_s * np.arange(tr.n)  # tau, s since the first sample
         xk = np.cos(np.pi * (np.arange(K) + 0.5) / K)  # Chebyshev nodes on [-1, 1]
         mid, half = 0.5 * (t[1:] + t[:-1]), 0.5 * tr.dt_s
-        A0, kw = forcing_terms(self.pack, tr.evaluate((mid[:, None] + half * xk[None, :]).ravel()), self.g)
+        A0, kw = forcing_terms(self.pack, tr.evaluate_since_start((mid[:, None] + half * xk[None, :]).ravel()),
+                                self.g)
         cA = C.chebfit(xk, A0.reshape(-1, K).T, K - 1)  # (K, n-1)
         ck = C.chebfit(xk, kw.reshape(-1, K).T, K - 1)
         us, uds = [u], [ud]
@@ -205,7 +219,7 @@ class AnalyticEngine:
                 raise PackmjError(f"analytic engine: DOP853 failed ({sol.message})")
             x = [float(sol.y[0, -1]), float(sol.y[1, -1])]
             if not abs(x[0]) <= U_LIMIT_M:
-                raise divergence_error(self.name, float(t[i + 1]), x[0])
+                raise divergence_error(self.name, tr.t0_s + float(t[i + 1]), x[0])
             us.append(x[0])
             uds.append(x[1])
         return np.array(us), np.array(uds)

@@ -19,7 +19,7 @@ import mujoco
 import numpy as np
 
 from . import native
-from .analytic import DT_MAX_S, U_LIMIT_M, divergence_error, substeps
+from .analytic import DT_MAX_S, U_LIMIT_M, check_step_count, divergence_error, substeps
 from .errors import PackmjError
 from .pack import G_MPS2, Pack, solve_u_ddot
 from .response import PackResponse, check_finite
@@ -63,7 +63,7 @@ class MujocoEngine:
         self.pack, self.trunk, self.g = pack, trunk, g_mps2
         self.n_sub = substeps(trunk.dt_s, dt_max_s)
         self.h_s = trunk.dt_s / self.n_sub
-        self.nstep = (trunk.n - 1) * self.n_sub
+        self.nstep = check_step_count(trunk.n - 1, self.n_sub, dt_max_s)
         self.model = build_model(pack, timestep_s=self.h_s, g_mps2=g_mps2)
         self.data = mujoco.MjData(self.model)
         m = self.model
@@ -74,16 +74,16 @@ class MujocoEngine:
         if native_drive is True and self.lib is None:
             raise PackmjError("mujoco engine: the compiled drive is not available on this machine")
 
-        t0 = trunk.t0_s
-        ks = trunk.evaluate(t0 + self.h_s * np.arange(self.nstep + 1))
+        # MuJoCo's clock runs from 0 at the first sample (d.time = step index * h, set before every step).
+        ks = trunk.evaluate_since_start(self.h_s * np.arange(self.nstep + 1))
         self.qpos_ref = np.ascontiguousarray(np.column_stack([ks.pos_m, ks.quat_wxyz]))
         self.qvel_ref = np.ascontiguousarray(np.column_stack([ks.vel_mps, ks.omega_radps]))
-        kh = trunk.evaluate(t0 + 0.5 * self.h_s * np.arange(2 * self.nstep + 1))
+        kh = trunk.evaluate_since_start(0.5 * self.h_s * np.arange(2 * self.nstep + 1))
         self.qacc_ref = np.ascontiguousarray(np.column_stack([kh.acc_mps2, kh.alpha_radps2]))
         self._M = np.zeros((m.nv, m.nv))
         s = pack.suspension
         self._ctx = native.DriveCtx(
-            t0=t0, h=0.5 * self.h_s, nref=len(self.qacc_ref), trunk_dof=self.trunk_dof, pack_qpos=self.pack_qpos,
+            t0=0.0, h=0.5 * self.h_s, nref=len(self.qacc_ref), trunk_dof=self.trunk_dof, pack_qpos=self.pack_qpos,
             pack_dof=self.pack_dof, qacc_ref=self.qacc_ref.ctypes.data_as(ctypes.POINTER(ctypes.c_double)),
             a=(ctypes.c_double * 3)(*s.a), b=(ctypes.c_double * 3)(*s.b), c=(ctypes.c_double * 3)(*s.c),
             M=self._M.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), status=0, u_ddot=0.0,
@@ -131,7 +131,7 @@ class MujocoEngine:
 
     def _set_state(self, i_step: int, u: float, ud: float) -> None:
         d = self.data
-        d.time = self.trunk.t0_s + i_step * self.h_s
+        d.time = i_step * self.h_s
         d.qpos[self.trunk_qpos:self.trunk_qpos + 7] = self.qpos_ref[i_step]
         d.qvel[self.trunk_dof:self.trunk_dof + 6] = self.qvel_ref[i_step]
         d.qpos[self.pack_qpos] = u
@@ -165,6 +165,7 @@ class MujocoEngine:
         qe = np.zeros(4)
         r = 1
         for i in range(self.nstep):
+            d.time = i * self.h_s  # no accumulated rounding in the clock
             mujoco.mj_step(m, d)
             if self._ctx.status:
                 return -1

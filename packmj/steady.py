@@ -73,7 +73,7 @@ def monodromy(pack: Pack, trunk: TrunkMotion, resp: PackResponse) -> np.ndarray:
     a1, a2, a3 = s.a
     b1, b2, b3 = s.b
     c1, c2, c3 = s.c
-    _, kw = forcing_terms(pack, trunk.evaluate(trunk.t0_s + trunk.dt_s * np.arange(trunk.n)))
+    _, kw = forcing_terms(pack, trunk.at_samples())
     u, ud, udd = resp.u_m, resp.u_dot_mps, resp.u_ddot_mps2
     ku = a1 + 2 * a2 * np.abs(u) + 3 * a3 * u * u - m * kw  # d/du of F_pe(u) - m kw u
     kd = b1 + 2 * b2 * np.abs(ud) + 3 * b3 * ud * ud  # d/du_dot of F_pd
@@ -94,7 +94,8 @@ def monodromy(pack: Pack, trunk: TrunkMotion, resp: PackResponse) -> np.ndarray:
 def steady_state_shooting(engine, *, tol: float = STEADY_TOL, max_cycles: int = 30) -> SteadyState:
     """Newton shooting on the cycle map with the monodromy Jacobian; see the module docstring."""
     pack, trunk = engine.pack, engine.trunk
-    A0, _ = forcing_terms(pack, trunk.evaluate(trunk.t0_s + trunk.dt_s * np.arange(trunk.n - 1)))
+    A0, _ = forcing_terms(pack, trunk.at_samples())
+    A0 = A0[:-1]  # one period: the last sample repeats the first
     x = np.array([pack.static_sag_m(-float(np.mean(A0))), 0.0])  # static sag under the mean load
     hist = []
     best = None

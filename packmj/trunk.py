@@ -90,20 +90,31 @@ class TrunkMotion:
         self.dt_s = float((t[-1] - t[0]) / (n - 1))
         self.time_s = t  # as given: output rows are reported at these times
         self.n = n
-        tg = self.t0_s + self.dt_s * np.arange(n)  # exact uniform grid, what the engines step on
         self.pos_m = p
         self.quat_wxyz = q
         rot = Rotation.from_quat(q, scalar_first=True)
+        try:
+            self._build_splines(p, rot, periodic)
+        except ValueError as e:
+            raise PackmjError(f"{source}: cannot interpolate the trunk motion ({e})") from None
+
+    def _build_splines(self, p, rot, periodic):
+        n = self.n
+        # Splines on tau = t - t0 (exact uniform grid, what the engines step on): large t0 (e.g. epoch
+        # timestamps) costs no precision.
+        tg = self.dt_s * np.arange(n)
         self.closure_rotation_rad = 0.0
         if periodic:
             T = tg[-1] - tg[0]
             self.period_s = T
             self._v_lin = (p[-1] - p[0]) / T
-            self._pspline = CubicSpline(tg, p - np.outer(tg - tg[0], self._v_lin), bc_type="periodic")
+            y = p - np.outer(tg, self._v_lin)
+            y[-1] = y[0]  # equal up to rounding; the periodic spline needs them identical
+            self._pspline = CubicSpline(tg, y, bc_type="periodic")
             # Spread the orientation mismatch: R_c(t) = Exp(s log(R_0 R_end^-1)) R(t), s = (t - t0)/T.
             mis = (rot[0] * rot[-1].inv()).as_rotvec()
             self.closure_rotation_rad = float(np.linalg.norm(mis))
-            s = (tg - tg[0]) / T
+            s = tg / T
             rc = Rotation.from_rotvec(np.outer(s, mis)) * rot
             k = min(_PERIODIC_PAD, n - 1)
             idx = np.r_[np.arange(n - 1 - k, n - 1), np.arange(n - 1), np.arange(0, k + 1)]
@@ -121,11 +132,19 @@ class TrunkMotion:
 
     def evaluate(self, t_s) -> TrunkState:
         """Kinematics at times t_s (any shape-(N,) array inside [t0, t_end])."""
-        t = np.atleast_1d(np.asarray(t_s, dtype=float))
-        lin = np.outer(t - self.t0_s, self._v_lin)
+        return self.evaluate_since_start(np.atleast_1d(np.asarray(t_s, dtype=float)) - self.t0_s)
+
+    def at_samples(self) -> TrunkState:
+        """Kinematics at the sample times (on the exact uniform grid)."""
+        return self.evaluate_since_start(self.dt_s * np.arange(self.n))
+
+    def evaluate_since_start(self, tau_s) -> TrunkState:
+        """Kinematics at tau_s seconds after the first sample (what the engines use: no loss of precision to t0)."""
+        t = np.atleast_1d(np.asarray(tau_s, dtype=float))
+        lin = np.outer(t, self._v_lin)
         rot = self._rspline(t)
         return TrunkState(
-            t_s=t,
+            t_s=self.t0_s + t,
             pos_m=self._pspline(t) + lin,
             quat_wxyz=rot.as_quat(scalar_first=True),
             R_trunk_to_world=rot.as_matrix(),

@@ -150,7 +150,7 @@ def test_trunk_qacc_is_prescribed_at_any_stage_state(pack3d, trunk3d, native_dri
     rng = np.random.default_rng(0)
     with eng._drive():
         for k in rng.integers(0, len(eng.qacc_ref), 40):
-            d.time = trunk3d.t0_s + 0.5 * eng.h_s * k
+            d.time = 0.5 * eng.h_s * k  # the engine's clock runs from 0 at the first sample
             d.qpos[:7] = eng.qpos_ref[k // 2]
             d.qvel[:6] = eng.qvel_ref[k // 2] + rng.normal(0, 0.1, 6)  # an RK4 stage state is off the reference
             d.qpos[7], d.qvel[6] = rng.normal(0, 0.02), rng.normal(0, 0.2)
@@ -160,3 +160,24 @@ def test_trunk_qacc_is_prescribed_at_any_stage_state(pack3d, trunk3d, native_dri
             x = d.qacc[6]  # the slide's qacc solves the implicit suspension law with MuJoCo's own dynamics
             assert abs(d.qfrc_applied[6] + s.elastic_N(d.qpos[7]) + s.damping_N(d.qvel[6]) + s.inertial_N(x)
                        - s.c[0] * x) < 1e-9
+
+
+def test_epoch_timestamps(pack3d):
+    """A table stamped in Unix-epoch seconds: same response (to the ~2e-7 s rounding of the stamps, which
+    changes the mean interval by ~2e-7 relative), reported at the table's own times."""
+    tr = multisine_trunk(duration_s=1.0)
+    t = tr.time_s + 1.7e9
+    shifted = pm.TrunkMotion(t, tr.pos_m, tr.quat_wxyz)
+    for engine in ("mujoco", "analytic"):
+        a, b = pm.make_engine(pack3d, tr, engine).run(), pm.make_engine(pack3d, shifted, engine).run()
+        np.testing.assert_array_equal(b.time_s, t)
+        for k, e in rel_err_columns(b, a).items():
+            assert np.all(e <= 1e-5), (engine, k, e)
+
+
+def test_output_times_are_the_tables_even_with_jitter(pack3d):
+    tr = multisine_trunk(duration_s=0.5)
+    t = tr.time_s + np.random.default_rng(2).uniform(-4e-6, 4e-6, tr.n)  # within the uniformity tolerance
+    jittered = pm.TrunkMotion(t, tr.pos_m, tr.quat_wxyz)
+    for engine in ("mujoco", "analytic"):
+        np.testing.assert_array_equal(pm.make_engine(pack3d, jittered, engine).run().time_s, t)

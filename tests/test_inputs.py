@@ -174,6 +174,12 @@ def test_missing_files_and_folders(files, capsys):
                    "does not exist")
 
 
+def test_too_many_steps_is_refused_before_allocating(files, capsys):
+    d, tp, pp, _ = files
+    assert_refused(capsys, d / "o.csv", ["simulate", tp, "--pack", pp, "--out", d / "o.csv", "--dt-max", "1e-9"],
+                   "integration steps at a largest step of 1e-09 s")
+
+
 @pytest.mark.parametrize("dt", ["0", "-0.001", "nan"])
 def test_bad_step_size(files, capsys, dt):
     d, tp, pp, _ = files

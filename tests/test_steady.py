@@ -65,3 +65,10 @@ def test_undamped_suspension_never_settles(pack3d, cycle):
     undamped = pack3d.with_suspension(b=(0.0, 0.0, 0.0))
     with pytest.raises(pm.PackmjError, match="not periodic after 5 cycles"):
         steady_state_paper(pm.make_engine(undamped, cycle, "analytic"), max_cycles=5)
+
+
+def test_long_progression_cycle_is_accepted(pack3d):
+    """Far along the walkway, first and last x differ from the linear progression by rounding only."""
+    tr = pm.walking_trunk_motion(n_cycles=20)
+    s = pm.steady_state(pack3d, tr, engine="analytic")
+    assert s.residual < 1e-6

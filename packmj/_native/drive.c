@@ -108,6 +108,7 @@ int packmj_run(const mjModel* m, mjData* d, packmj_ctx* ctx, int nstep, int rec_
   rec[1] = d->qvel[pd];
   track[0] = track[1] = 0.0;
   for (int i = 0; i < nstep; i++) {
+    d->time = ctx->t0 + (double)i * 2.0 * ctx->h; /* no accumulated rounding in the clock */
     mj_step(m, d);
     if (ctx->status) return -1;
     const double* qr = qpos_ref + 7 * (i + 1);
