@@ -11,7 +11,7 @@ from . import __version__
 from .errors import PackmjError
 
 
-def _existing_dir_for(path: str) -> Path:
+def _output_path(path: str) -> Path:
     p = Path(path)
     if not p.parent.exists():
         raise PackmjError(f"{p}: output folder {p.parent} does not exist")
@@ -26,7 +26,7 @@ def cmd_simulate(args) -> int:
     from .simulate import simulate
     from .trunk import read_trunk_table
 
-    out = _existing_dir_for(args.out)
+    out = _output_path(args.out)
     pack = load_pack(args.pack)
     trunk = read_trunk_table(args.trunk_table, periodic=args.steady_state)
     resp = simulate(pack, trunk, engine=args.engine, steady=args.steady_state, steady_method=args.steady_method,
@@ -46,7 +46,7 @@ def cmd_gait(args) -> int:
     from .gait import WalkingGait, walking_trunk_motion
     from .response import write_atomic
 
-    out = _existing_dir_for(args.out)
+    out = _output_path(args.out)
     if args.cycles < 1:
         raise PackmjError(f"--cycles {args.cycles}: expected at least 1 cycle")
     if not (0.2 <= args.speed <= 3.0) or not (1.0 <= args.step_frequency <= 3.5):

@@ -68,10 +68,11 @@ class PackResponse:
 
 
 def check_finite(resp_arrays: dict[str, np.ndarray], where: str) -> None:
+    """PackmjError naming the first column and sample that is NaN or infinite."""
     for k, v in resp_arrays.items():
-        if not np.all(np.isfinite(v)):
-            i = int(np.argmax(~np.isfinite(np.asarray(v)).reshape(len(v), -1).all(axis=1)))
-            raise PackmjError(f"{where}: {k} is not finite at sample {i}: the solution diverged")
+        bad_rows = ~np.isfinite(np.asarray(v, dtype=float)).reshape(len(v), -1).all(axis=1)
+        if bad_rows.any():
+            raise PackmjError(f"{where}: {k} is not finite at sample {int(np.argmax(bad_rows))}: the solution diverged")
 
 
 def write_atomic(path: str | Path, write) -> None:
