@@ -199,3 +199,12 @@ def test_api_refuses_bad_parameters_too():
         p.with_suspension(c=(0.8, -1.0, 0.0))
     with pytest.raises(pm.PackmjError, match="expected numbers"):
         p.with_suspension(a=("x", 1, 1))
+
+
+def test_non_finite_results_name_column_and_sample():
+    from packmj.response import check_finite
+
+    check_finite({"u_m": np.zeros(4), "Fp_N": np.zeros((4, 3))}, "engine")
+    with pytest.raises(pm.PackmjError, match="Fp_N is not finite at sample 2"):
+        check_finite({"u_m": np.zeros(4), "Fp_N": np.array([[0, 0, 0], [0, 0, 0], [0, np.inf, 0], [0, 0, 0]])},
+                     "engine")
