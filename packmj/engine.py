@@ -83,7 +83,7 @@ class MujocoEngine:
         self._M = np.zeros((m.nv, m.nv))
         s = pack.suspension
         self._ctx = native.DriveCtx(
-            t0=0.0, h=0.5 * self.h_s, nref=len(self.qacc_ref), trunk_dof=self.trunk_dof, pack_qpos=self.pack_qpos,
+            h=0.5 * self.h_s, nref=len(self.qacc_ref), trunk_dof=self.trunk_dof, pack_qpos=self.pack_qpos,
             pack_dof=self.pack_dof, qacc_ref=self.qacc_ref.ctypes.data_as(ctypes.POINTER(ctypes.c_double)),
             a=(ctypes.c_double * 3)(*s.a), b=(ctypes.c_double * 3)(*s.b), c=(ctypes.c_double * 3)(*s.c),
             M=self._M.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), status=0, u_ddot=0.0,
@@ -92,7 +92,7 @@ class MujocoEngine:
     # ------------------------------------------------------------------ the callback, Python twin of drive.c
     def _py_control(self, m: mujoco.MjModel, d: mujoco.MjData) -> None:
         c = self._ctx
-        kf = (d.time - c.t0) / c.h
+        kf = d.time / c.h
         k = int(round(kf))
         if k < 0 or k >= c.nref or abs(kf - k) > 1e-6:
             c.status = 1

@@ -24,14 +24,13 @@ from pathlib import Path
 
 import mujoco
 
-ABI = 1
+ABI = 2
 
 
 class DriveCtx(ctypes.Structure):
     """Mirror of ``packmj_ctx`` in drive.c (checked against the C sizeof at load)."""
 
     _fields_ = [
-        ("t0", ctypes.c_double),
         ("h", ctypes.c_double),
         ("nref", ctypes.c_int),
         ("trunk_dof", ctypes.c_int),

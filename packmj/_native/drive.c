@@ -13,11 +13,10 @@
 #include <string.h>
 #include <mujoco/mujoco.h>
 
-#define PACKMJ_NATIVE_ABI 1
+#define PACKMJ_NATIVE_ABI 2
 
 typedef struct {
-  double t0;              /* time of reference row 0, s */
-  double h;               /* reference grid spacing (half the RK4 step), s */
+  double h;               /* reference grid spacing (half the RK4 step), s; row k is at time k h */
   int nref;               /* rows of qacc_ref */
   int trunk_dof;          /* first dof of the trunk free joint */
   int pack_qpos;          /* qpos address of the slide */
@@ -56,7 +55,7 @@ static void packmj_control(const mjModel* m, mjData* d) {
   packmj_ctx* c = g_ctx;
   if (!c) return;
   int nv = m->nv, p = c->pack_dof, t = c->trunk_dof;
-  double kf = (d->time - c->t0) / c->h;
+  double kf = d->time / c->h;
   long k = lround(kf);
   if (k < 0 || k >= c->nref || fabs(kf - (double)k) > 1e-6) {
     c->status = 1;
@@ -108,7 +107,7 @@ int packmj_run(const mjModel* m, mjData* d, packmj_ctx* ctx, int nstep, int rec_
   rec[1] = d->qvel[pd];
   track[0] = track[1] = 0.0;
   for (int i = 0; i < nstep; i++) {
-    d->time = ctx->t0 + (double)i * 2.0 * ctx->h; /* no accumulated rounding in the clock */
+    d->time = (double)i * 2.0 * ctx->h; /* no accumulated rounding in the clock */
     mj_step(m, d);
     if (ctx->status) return -1;
     const double* qr = qpos_ref + 7 * (i + 1);
