@@ -143,7 +143,7 @@ class AnalyticEngine:
         self.n_sub = substeps(trunk.dt_s, dt_max_s)
         self.h_s = trunk.dt_s / self.n_sub
         self.nstep = check_step_count(trunk.n - 1, self.n_sub, dt_max_s)
-        self._ks_samples = trunk.at_samples()
+        self._ks_samples = trunk.samples
         if method == "rk4":
             tau_half = 0.5 * self.h_s * np.arange(2 * self.nstep + 1)
             A0, kw = forcing_terms(pack, trunk.evaluate_since_start(tau_half), g_mps2)

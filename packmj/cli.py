@@ -6,7 +6,6 @@ import argparse
 import sys
 from pathlib import Path
 
-
 from . import __version__
 from .errors import PackmjError
 

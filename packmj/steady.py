@@ -41,10 +41,18 @@ class SteadyState:
     method: str
     history: tuple[float, ...]  # residual of every cycle simulated
 
+    def max_state_difference(self, other: "SteadyState") -> float:
+        """max |x0 - other.x0| over (u_m, u_dot_mps): how well two steady-state solutions agree."""
+        return _state_distance(self.x0, other.x0)
+
+
+def _state_distance(x, y) -> float:
+    """Max-norm distance of two pack states (u_m, u_dot_mps)."""
+    return max(abs(x[0] - y[0]), abs(x[1] - y[1]))
+
 
 def _residual(resp: PackResponse, x0) -> float:
-    xe = resp.final_state
-    return max(abs(xe[0] - x0[0]), abs(xe[1] - x0[1]))
+    return _state_distance(resp.final_state, x0)
 
 
 def _finish(resp, x0, cycles, res, method, hist) -> SteadyState:
@@ -73,15 +81,16 @@ def monodromy(pack: Pack, trunk: TrunkMotion, resp: PackResponse) -> np.ndarray:
     a1, a2, a3 = s.a
     b1, b2, b3 = s.b
     c1, c2, c3 = s.c
-    _, kw = forcing_terms(pack, trunk.at_samples())
+    _, kw = forcing_terms(pack, trunk.samples)
     u, ud, udd = resp.u_m, resp.u_dot_mps, resp.u_ddot_mps2
     ku = a1 + 2 * a2 * np.abs(u) + 3 * a3 * u * u - m * kw  # d/du of F_pe(u) - m kw u
     kd = b1 + 2 * b2 * np.abs(ud) + 3 * b3 * ud * ud  # d/du_dot of F_pd
     gi = m + c1 + 2 * c2 * np.abs(udd) + 3 * c3 * udd * udd  # d/du_ddot of (m u_ddot + F_pi)
     # Product of per-interval transition matrices expm(A dt), A = [[0, 1], [-p, -q]] at interval midpoints:
     # second order in dt, ample for a Newton Jacobian, and cheap next to one engine cycle.
-    p = 0.5 * (ku[1:] + ku[:-1]) / (0.5 * (gi[1:] + gi[:-1]))
-    q = 0.5 * (kd[1:] + kd[:-1]) / (0.5 * (gi[1:] + gi[:-1]))
+    gi2 = gi[1:] + gi[:-1]
+    p = (ku[1:] + ku[:-1]) / gi2
+    q = (kd[1:] + kd[:-1]) / gi2
     A = np.zeros((len(p), 2, 2))
     A[:, 0, 1] = 1.0
     A[:, 1, 0], A[:, 1, 1] = -p, -q
@@ -94,7 +103,7 @@ def monodromy(pack: Pack, trunk: TrunkMotion, resp: PackResponse) -> np.ndarray:
 def steady_state_shooting(engine, *, tol: float = STEADY_TOL, max_cycles: int = 30) -> SteadyState:
     """Newton shooting on the cycle map with the monodromy Jacobian; see the module docstring."""
     pack, trunk = engine.pack, engine.trunk
-    A0, _ = forcing_terms(pack, trunk.at_samples())
+    A0, _ = forcing_terms(pack, trunk.samples)
     A0 = A0[:-1]  # one period: the last sample repeats the first
     x = np.array([pack.static_sag_m(-float(np.mean(A0))), 0.0])  # static sag under the mean load
     hist = []

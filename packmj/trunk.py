@@ -11,6 +11,7 @@ trunk CoM in *world axes*. These are exactly the free-joint qvel / qacc conventi
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -134,8 +135,9 @@ class TrunkMotion:
         """Kinematics at times t_s (any shape-(N,) array inside [t0, t_end])."""
         return self.evaluate_since_start(np.atleast_1d(np.asarray(t_s, dtype=float)) - self.t0_s)
 
-    def at_samples(self) -> TrunkState:
-        """Kinematics at the sample times (on the exact uniform grid)."""
+    @cached_property
+    def samples(self) -> TrunkState:
+        """Kinematics at the sample times (on the exact uniform grid); computed once."""
         return self.evaluate_since_start(self.dt_s * np.arange(self.n))
 
     def evaluate_since_start(self, tau_s) -> TrunkState:

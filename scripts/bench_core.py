@@ -81,7 +81,7 @@ def main():
           f"engine set-up {t_setup:.3f} s; analytic engine {t_analytic:.3f} s")
     print(f"cycles to steady state: paper method {paper.cycles} ({t_paper:.3f} s), "
           f"Newton shooting {fast.cycles} ({t_fast:.3f} s)   (target <= 3 for shooting)")
-    print(f"steady states agree to {max(abs(paper.x0[0] - fast.x0[0]), abs(paper.x0[1] - fast.x0[1])):.1e}")
+    print(f"steady states agree to {paper.max_state_difference(fast):.1e}")
 
 
 if __name__ == "__main__":

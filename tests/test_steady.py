@@ -23,7 +23,7 @@ def test_methods_agree(pack3d, cycle, engine):
         assert s.residual < 1e-6
         assert abs(r.u_m[-1] - r.u_m[0]) < 1e-6 and abs(r.u_dot_mps[-1] - r.u_dot_mps[0]) < 1e-6
         assert (r.u_m[0], r.u_dot_mps[0]) == s.x0
-    assert max(abs(paper.x0[0] - fast.x0[0]), abs(paper.x0[1] - fast.x0[1])) < 1e-6
+    assert paper.max_state_difference(fast) < 1e-6
     assert np.max(np.abs(paper.response.Fp_N - fast.response.Fp_N)) < 1e-4  # N: 1e-6 state -> ~a1 * 1e-6
     assert fast.cycles <= 3 < paper.cycles
     assert paper.history[0] > 1e-3  # it did start far from periodic
