@@ -11,6 +11,7 @@ with the three cubic terms of eq. (7). The print's eq. (6) omits the minus sign;
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -90,9 +91,13 @@ class Pack:
     com_offset_m: tuple[float, float, float]
     suspension: Suspension
     source: str = field(default="<pack>", compare=False)
+    #: Pack markers: (label, (x, y, z)) in the pack frame relative to the pack CoM, m (``[pack.markers]``).
+    markers_m: tuple[tuple[str, tuple[float, float, float]], ...] = ()
 
     def __post_init__(self):
         object.__setattr__(self, "mass_kg", _floats(self.mass_kg, "[pack] mass_kg", self.source))
+        object.__setattr__(self, "markers_m", tuple(
+            (str(k), _floats(v, f"[pack.markers] {k}", self.source)) for k, v in self.markers_m))
         object.__setattr__(self, "inertia_kgm2", tuple(_floats(r, "[pack] inertia_kgm2", self.source)
                                                         for r in self.inertia_kgm2))
         object.__setattr__(self, "com_offset_m", _floats(self.com_offset_m, "[pack] com_offset_m", self.source))
@@ -107,6 +112,16 @@ class Pack:
     def d_m(self) -> np.ndarray:
         """Unloaded pack CoM position relative to the trunk CoM, trunk axes, (3,)."""
         return np.array(self.com_offset_m, dtype=float)
+
+    @property
+    def marker_labels(self) -> tuple[str, ...]:
+        """Labels of the pack markers, in file order."""
+        return tuple(k for k, _ in self.markers_m)
+
+    @property
+    def marker_local_m(self) -> np.ndarray:
+        """Pack marker positions in the pack frame relative to the pack CoM, (K, 3)."""
+        return np.array([v for _, v in self.markers_m], dtype=float).reshape(-1, 3)
 
     def with_suspension(self, **kw) -> "Pack":
         """A copy with some suspension tuples replaced, e.g. ``pack.with_suspension(c=(0.8, 0, 0))``."""
@@ -197,6 +212,20 @@ def validate_pack(p: Pack) -> None:
         bad(f"[suspension] a3 = {a3} N/m^3", "must be >= 0, else the suspension softens to a negative stiffness")
     if a2 < 0 and a2 * a2 >= 3 * a1 * a3:
         bad(f"[suspension] a2 = {a2} N/m^2", "with this a1, a3 the stiffness a1 + 2 a2|u| + 3 a3 u^2 turns negative")
+    labels = [k for k, _ in p.markers_m]
+    if len(set(labels)) != len(labels):
+        dup = next(k for k in labels if labels.count(k) > 1)
+        bad(f"[pack.markers] {dup!r}", "appears twice")
+    for k, v in p.markers_m:
+        if len(v) != 3 or not all(math.isfinite(x) for x in v) or max(abs(x) for x in v) > 2.0:
+            bad(f"[pack.markers] {k} = {list(v)} m", "expected 3 finite coordinates within 2 m of the pack CoM")
+    if 0 < len(labels) < 3:
+        bad("[pack.markers]", f"has {len(labels)} markers; a rigid fit of the pack pose needs at least 3")
+    if len(labels) >= 3:
+        X = np.array([v for _, v in p.markers_m]) - np.mean([v for _, v in p.markers_m], axis=0)
+        sv = np.linalg.svd(X, compute_uv=False)
+        if sv[1] < 1e-3:
+            bad("[pack.markers]", "markers are (nearly) collinear: the pack orientation is undetermined")
     # Damping: dissipated power u_dot * F_pd = u_dot^2 (b1 + b2|u_dot| + b3 u_dot^2) >= 0 for all u_dot.
     if b1 < 0:
         bad(f"[suspension] b1 = {b1} N s/m", "must be >= 0: negative damping adds energy")
@@ -231,7 +260,7 @@ def pack_from_dict(doc: dict, source: str = "<pack>") -> Pack:
     for sec, keys in (("pack", _PACK_KEYS), ("suspension", _SUSP_KEYS)):
         if sec not in doc or not isinstance(doc[sec], dict):
             raise PackmjError(f"{source}: missing section [{sec}]")
-        unknown = set(doc[sec]) - keys
+        unknown = set(doc[sec]) - keys - ({"markers"} if sec == "pack" else set())
         if unknown:
             raise PackmjError(f"{source}: unknown key [{sec}] {sorted(unknown)[0]!r}; expected {sorted(keys)}")
         missing = keys - set(doc[sec])
@@ -242,12 +271,17 @@ def pack_from_dict(doc: dict, source: str = "<pack>") -> Pack:
     if not isinstance(J, list) or len(J) != 3:
         raise PackmjError(f"{source}: [pack] inertia_kgm2: expected a 3x3 list of lists (kg m^2)")
     J = tuple(_as_triple(row, f"{source}: [pack] inertia_kgm2[{i}]") for i, row in enumerate(J))
+    mk = pk.get("markers", {})
+    if not isinstance(mk, dict):
+        raise PackmjError(f"{source}: [pack] markers: expected a table [pack.markers] of label = [x, y, z] (m)")
+    markers = tuple((k, _as_triple(v, f"{source}: [pack.markers] {k}")) for k, v in mk.items())
     return Pack(
         mass_kg=_as_float(pk["mass_kg"], f"{source}: [pack] mass_kg"),
         inertia_kgm2=J,
         com_offset_m=_as_triple(pk["com_offset_m"], f"{source}: [pack] com_offset_m"),
         suspension=Suspension(*(_as_triple(sp[k], f"{source}: [suspension] {k}") for k in "abc")),
         source=source,
+        markers_m=markers,
     )
 
 
@@ -263,6 +297,13 @@ def load_pack(path: str | Path) -> Pack:
     except tomllib.TOMLDecodeError as e:
         raise PackmjError(f"{path}: not valid TOML ({e})") from None
     return pack_from_dict(doc, source=str(path))
+
+
+def _toml_key(k: str) -> str:
+    """A TOML key: bare if it can be, else a quoted string (labels like 'R.Acromium' need quotes)."""
+    import json
+
+    return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else json.dumps(k)
 
 
 def pack_to_toml(p: Pack, header: str = "") -> str:
@@ -284,6 +325,9 @@ def pack_to_toml(p: Pack, header: str = "") -> str:
     for k in "abc":
         units = ", ".join(f"{k}{i + 1} {u}" for i, u in enumerate(_UNITS[k]))
         lines.append(f"{k} = {row(getattr(p.suspension, k))}  # {units}")
+    if p.markers_m:
+        lines += ["", "[pack.markers]  # label = [x, y, z]: pack frame, relative to the pack CoM, m"]
+        lines += [f"{_toml_key(k)} = {row(v)}" for k, v in p.markers_m]
     return "\n".join(lines) + "\n"
 
 

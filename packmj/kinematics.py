@@ -1,0 +1,167 @@
+"""Trunk kinematics from markers: lab axes to the paper's frame, zero-lag filtering, the thorax frame, the CoM.
+
+Paper frame: x = direction of progression, y = up, z = right (x cross y). The lab's up axis and walking
+direction are axis-aligned (a lab axis and a sign each); given in the marker map or detected:
+- up: the lab axis along which the trunk landmarks sit highest above the feet (heels, else pelvis);
+- forward: overground (trunk travels > 0.3 m/s), the direction of travel; on a treadmill, the direction the
+  feet point (heel -> toe), else the sternum's side of the thorax (C7 -> IJ, sacrum -> sternum).
+
+Filtering: a 4th-order zero-lag Butterworth low-pass as in the paper: a 2nd-order Butterworth run forward
+and backward (scipy.signal.sosfiltfilt), its design cut-off raised by Winter's correction
+1/(sqrt(2) - 1)^(1/4) = 1/0.802 so that the two-pass response is -3 dB at the stated cut-off (Winter,
+Biomechanics and Motor Control of Human Movement, 4th ed., 2009, sec. 3.4.4).
+
+Velocities and accelerations (CoM, angular rate and acceleration in body axes) come from the C2 splines of
+``TrunkMotion`` through the filtered poses (the same kinematics the engines use).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.signal import butter, sosfiltfilt
+from scipy.spatial.transform import Rotation
+
+from .errors import PackmjError
+from .trunk import TrunkMotion
+
+#: Horizontal trunk speed above which a trial counts as overground (walking direction = direction of travel).
+OVERGROUND_SPEED_MPS = 0.3
+_AXIS = {"X": 0, "Y": 1, "Z": 2}
+
+
+def axis_vector(name: str) -> np.ndarray:
+    """'+Z' -> (0, 0, 1), '-X' -> (-1, 0, 0)."""
+    v = np.zeros(3)
+    v[_AXIS[name[1]]] = 1.0 if name[0] == "+" else -1.0
+    return v
+
+
+def axis_name(v: np.ndarray) -> str:
+    """The signed lab axis closest to v: (0.1, -0.9, 0.2) -> '-Y'."""
+    i = int(np.argmax(np.abs(v)))
+    return ("+" if v[i] > 0 else "-") + "XYZ"[i]
+
+
+def lab_to_paper(up: str, forward: str) -> np.ndarray:
+    """Rotation matrix R with v_paper = R v_lab: rows are the paper's x (forward), y (up), z (right) in lab axes."""
+    if up[1] == forward[1]:
+        raise PackmjError(f"lab up {up} and walking direction {forward} are the same axis")
+    x, y = axis_vector(forward), axis_vector(up)
+    return np.vstack([x, y, np.cross(x, y)])
+
+
+def _dominant(v: np.ndarray, exclude: int | None = None) -> tuple[str, float]:
+    """Signed axis of v (optionally ignoring one axis) and how dominant it is (|largest| / norm)."""
+    w = v.copy()
+    if exclude is not None:
+        w[exclude] = 0.0
+    n = np.linalg.norm(w)
+    return axis_name(w), (float(np.max(np.abs(w)) / n) if n > 0 else 0.0)
+
+
+def detect_lab_axes(*, time_s: np.ndarray, top_m: np.ndarray, bottom_m: np.ndarray,
+                    travel_m: np.ndarray, front_m: np.ndarray | None, back_m: np.ndarray | None,
+                    up: str = "auto", forward: str = "auto", where: str = "") -> tuple[str, str, str]:
+    """Lab up axis and walking direction (signed axis names) and a sentence saying how they were found.
+
+    top_m / bottom_m (N,3): a high and a low body point (trunk landmark, feet); travel_m (N,3): a point that
+    travels with the body (trunk); front_m / back_m (N,3) or None: points whose difference points forward
+    (toe and heel, or IJ and C7). Lab frame, metres.
+    """
+    how = []
+    if up == "auto":
+        up, dom = _dominant(np.nanmean(top_m - bottom_m, axis=0))
+        if dom < 0.8:
+            raise PackmjError(f"{where}: cannot tell the lab's up axis (trunk above feet is not along one lab axis); "
+                              "set [lab] up in a marker map")
+        how.append(f"up {up} (trunk above feet)")
+    iu = _AXIS[up[1]]
+    if forward == "auto":
+        disp = travel_m[-1] - travel_m[0]
+        disp[iu] = 0.0
+        speed = float(np.linalg.norm(disp) / (time_s[-1] - time_s[0]))
+        anat = None
+        if front_m is not None:
+            anat, _ = _dominant(np.nanmean(front_m - back_m, axis=0), exclude=iu)
+        if speed > OVERGROUND_SPEED_MPS:
+            forward, _ = _dominant(disp, exclude=iu)
+            how.append(f"walking {forward} (overground, {speed:.2f} m/s)")
+            if anat is not None and anat != forward:
+                raise PackmjError(f"{where}: the subject travels {forward} but faces {anat}; "
+                                  "check the marker labels or set [lab] forward in a marker map")
+        elif anat is not None:
+            forward = anat
+            how.append(f"walking {forward} (treadmill or in place, {speed:.2f} m/s travel; facing {anat})")
+        else:
+            raise PackmjError(f"{where}: cannot tell the walking direction (no travel, no foot markers); "
+                              "set [lab] forward in a marker map")
+    if forward[1] == up[1]:
+        raise PackmjError(f"{where}: walking direction {forward} is the up axis {up}; check [lab] in the marker map")
+    return up, forward, "; ".join(how) if how else "from the marker map"
+
+
+def lowpass(x: np.ndarray, rate_hz: float, cutoff_hz: float, *, order: int = 4, where: str = "") -> np.ndarray:
+    """Zero-lag Butterworth low-pass of time-first data x (N, ...): order/2 forward + order/2 backward.
+
+    The design cut-off is corrected so that the two-pass response is -3 dB at cutoff_hz (Winter's
+    correction, module docstring). cutoff_hz <= 0 returns x unchanged.
+    """
+    if cutoff_hz <= 0:
+        return np.array(x, dtype=float)
+    if order < 2 or order % 2:
+        raise PackmjError(f"{where}: filter order {order}: expected an even number >= 2 (zero-lag = two passes)")
+    n_pass = order // 2
+    design_hz = cutoff_hz / (np.sqrt(2.0) - 1.0) ** (1.0 / (2 * n_pass))
+    if design_hz >= 0.5 * rate_hz * 0.95:
+        raise PackmjError(f"{where}: filter cut-off {cutoff_hz} Hz is too close to the Nyquist frequency of the "
+                          f"{rate_hz:g} Hz data; expected at most {0.95 * 0.5 * rate_hz * (np.sqrt(2) - 1) ** (1 / (2 * n_pass)):.1f} Hz")
+    sos = butter(n_pass, design_hz, fs=rate_hz, output="sos")
+    if len(x) <= 3 * (2 * sos.shape[0] + 1):
+        raise PackmjError(f"{where}: {len(x)} samples are too few to filter")
+    return sosfiltfilt(sos, np.asarray(x, dtype=float), axis=0)
+
+
+def _unit(v: np.ndarray, what: str, where: str) -> np.ndarray:
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    if np.any(n < 1e-6):
+        i = int(np.argmin(n[..., 0]))
+        raise PackmjError(f"{where}: the trunk landmarks are degenerate at sample {i} ({what} has zero length)")
+    return v / n
+
+
+def thorax_frame(trunk_set: str, lm: dict[str, np.ndarray], *, where: str = "") -> np.ndarray:
+    """R_trunk_to_world (N,3,3) from landmark trajectories lm[role] (N,3), paper frame.
+
+    'isb' / 'isb_no_t8': ISB thorax (Wu et al. 2005), see packmj.markermap; 'shoulders': acromions + sacrum.
+    """
+    if trunk_set in ("isb", "isb_no_t8"):
+        ij, c7, px = lm["IJ"], lm["C7"], lm["PX"]
+        t8 = lm["T8"] if trunk_set == "isb" else px + (c7 - ij)
+        low = 0.5 * (px + t8)
+        y = _unit(0.5 * (ij + c7) - low, "y_t", where)
+        z = np.cross(c7 - ij, low - ij)
+    elif trunk_set == "shoulders":
+        z = _unit(lm["right_acromion"] - lm["left_acromion"], "the acromion line", where)
+        y = 0.5 * (lm["right_acromion"] + lm["left_acromion"]) - lm["sacrum"]
+        y = _unit(y - np.sum(y * z, axis=1, keepdims=True) * z, "y_t", where)
+    else:
+        raise PackmjError(f"{where}: unknown trunk landmark set {trunk_set!r}")
+    z = z - np.sum(z * y, axis=1, keepdims=True) * y
+    z = _unit(z, "z_t", where)
+    x = np.cross(y, z)
+    return np.stack([x, y, z], axis=2)  # columns are the trunk axes in world coordinates
+
+
+def continuous_quat_wxyz(R: np.ndarray) -> np.ndarray:
+    """Unit quaternions (N,4) w,x,y,z of rotation matrices (N,3,3), sign-continuous from sample to sample."""
+    q = Rotation.from_matrix(R).as_quat()[:, [3, 0, 1, 2]]
+    dots = np.sum(q[1:] * q[:-1], axis=1)
+    flips = np.concatenate([[1.0], np.cumprod(np.where(dots < 0, -1.0, 1.0))])
+    return q * flips[:, None]
+
+
+def body_motion(time_s: np.ndarray, origin_m: np.ndarray, R_body_to_world: np.ndarray, offset_m=None, *,
+                source: str) -> TrunkMotion:
+    """C2 spline motion of a body whose reference point is origin + R offset (offset in body axes, m)."""
+    pos = origin_m if offset_m is None else origin_m + R_body_to_world @ np.asarray(offset_m, dtype=float)
+    return TrunkMotion(time_s, pos, continuous_quat_wxyz(R_body_to_world), source=source)

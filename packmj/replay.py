@@ -1,0 +1,314 @@
+"""Replay measured trials in the model and compare with the measured pack over gait cycles (paper Figs. 6-11).
+
+For each trial: the engine is driven by the measured trunk motion (from the measured u, u_dot at the first
+sample when pack markers exist, else from the static sag); the measured pack channels follow from the pack
+markers (packmj.measured). Every channel is cut into gait cycles (heel strike to heel strike of the cycle
+side, left by default), time-normalised to 0-100 % (101 points), and averaged over all cycles of all trials
+(mean +- SD), simulated and measured; the agreement metrics compare the two mean curves per channel.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from . import cycles as cyc
+from . import metrics as met
+from .errors import PackmjError
+from .markermap import MarkerMap
+from .measured import MeasuredPack, measure_pack
+from .pack import G_MPS2, Pack
+from .response import OUTPUT_COLUMNS, SPLIT_COLUMNS, PackResponse, write_atomic
+from .simulate import make_engine
+from .trial import Trial, load_trial
+
+#: Channels compared over the gait cycle (simulate-output names).
+CHANNELS = OUTPUT_COLUMNS[1:]
+N_POINTS = 101
+
+
+@dataclass(frozen=True)
+class TrialResult:
+    trial: Trial
+    sim: PackResponse
+    meas: MeasuredPack | None
+    cycles: list
+    rejected: list
+    strides: list                     # dicts: every stride of either side, with vertical excursions
+    curves_sim: dict                  # channel -> (K, 101)
+    curves_meas: dict                 # channel -> (K, 101) (empty when simulate-only)
+    curves_trunk_dy: np.ndarray       # (K, 101) trunk CoM height minus its cycle mean, m
+
+
+@dataclass(frozen=True)
+class ReplayResult:
+    pack: Pack
+    engine: str
+    cycle_side: str
+    trials: list
+    mean_sim: dict = field(default_factory=dict)   # channel -> (101,)
+    sd_sim: dict = field(default_factory=dict)
+    mean_meas: dict = field(default_factory=dict)
+    sd_meas: dict = field(default_factory=dict)
+    trunk_dy: tuple = ()                            # (mean (101,), sd (101,)) or ()
+    metrics: dict = field(default_factory=dict)     # channel -> compare() dict
+    phases: dict = field(default_factory=dict)
+    warnings: tuple = ()
+
+    @property
+    def n_cycles(self) -> int:
+        return sum(len(r.cycles) for r in self.trials)
+
+    @property
+    def compared(self) -> bool:
+        return bool(self.mean_meas)
+
+
+def _initial_state(pack: Pack, trial: Trial, meas: MeasuredPack | None) -> tuple[float, float, str]:
+    if meas is not None:
+        return float(meas.u_m[0]), float(meas.u_dot_mps[0]), "measured u, u_dot at the first sample"
+    R0 = trial.trunk.samples.R_trunk_to_world[0]
+    g_y = float(R0[:, 1] @ np.array([0.0, -G_MPS2, 0.0]))
+    return pack.static_sag_m(g_y), 0.0, "static sag at the first sample"
+
+
+def _strides(trial: Trial) -> list[dict]:
+    """Every full stride of either side, with the vertical peak-to-peak of each trunk landmark and the CoM."""
+    out = []
+    y_com = trial.trunk.samples.pos_m[:, 1]
+    for side in ("left", "right"):
+        for c in cyc.find_cycles(trial.events, side=side, t_start_s=trial.time_s[0], t_end_s=trial.time_s[-1]):
+            i = (trial.time_s >= c.start_s - 1e-9) & (trial.time_s <= c.end_s + 1e-9)
+            p2p = {lab: float(np.ptp(trial.markers[lab][i, 1]) * 1e3) for lab in trial.resolved.trunk_labels}
+            p2p["trunk_com"] = float(np.ptp(y_com[i]) * 1e3)
+            out.append({"side": side, "start_s": c.start_s, "end_s": c.end_s, "duration_s": c.duration_s,
+                        "vertical_p2p_mm": p2p})
+    return sorted(out, key=lambda s: s["start_s"])
+
+
+def replay_trial(trial: Trial, pack: Pack, *, engine: str = "mujoco", cycle_side: str = "left") -> TrialResult:
+    """Simulate one prepared trial, measure its pack (if it has pack markers) and cut both into cycles."""
+    where = str(trial.path)
+    meas = measure_pack(pack, trial.trunk, trial.pack_markers_m(), trial.pack_labels, where=where) \
+        if trial.has_pack_markers else None
+    u0, v0, how = _initial_state(pack, trial, meas)
+    sim = make_engine(pack, trial.trunk, engine).run(u0, v0)
+    sim.info["initial_state"] = how
+    cycles, rejected = cyc.find_cycles(trial.events, side=cycle_side, t_start_s=trial.time_s[0],
+                                       t_end_s=trial.time_s[-1], return_rejected=True)
+    sim_cols = sim.columns()
+    meas_cols = meas.columns() if meas is not None else {}
+    t = trial.time_s
+    y_com = trial.trunk.samples.pos_m[:, 1]
+    cs, cm, dy = {ch: [] for ch in CHANNELS}, {ch: [] for ch in CHANNELS} if meas is not None else {}, []
+    for c in cycles:
+        for ch in CHANNELS:
+            cs[ch].append(cyc.normalise(t, sim_cols[ch], c, N_POINTS))
+            if meas is not None:
+                cm[ch].append(cyc.normalise(t, meas_cols[ch], c, N_POINTS))
+        y = cyc.normalise(t, y_com, c, N_POINTS)
+        dy.append(y - y.mean())
+    stack = (lambda d: {k: np.array(v).reshape(len(cycles), N_POINTS) for k, v in d.items()})
+    return TrialResult(trial=trial, sim=sim, meas=meas, cycles=list(cycles), rejected=list(rejected),
+                       strides=_strides(trial), curves_sim=stack(cs), curves_meas=stack(cm),
+                       curves_trunk_dy=np.array(dy).reshape(len(cycles), N_POINTS))
+
+
+def replay(paths, pack: Pack, mm: MarkerMap, *, grf=None, engine: str = "mujoco") -> ReplayResult:
+    """Load, simulate, measure and compare every trial; ensemble over all their cycles."""
+    grf = list(grf or [])
+    if len(grf) > len(paths):
+        raise PackmjError(f"{len(grf)} GRF files for {len(paths)} trials; give at most one --grf per trial, in order")
+    grf += [None] * (len(paths) - len(grf))
+    results = []
+    for p, g in zip(paths, grf):
+        trial = load_trial(p, mm, pack=pack, grf=g)
+        results.append(replay_trial(trial, pack, engine=engine, cycle_side=mm.cycle_side))
+    return ensemble(results, pack, engine=engine, cycle_side=mm.cycle_side)
+
+
+def ensemble(results: list[TrialResult], pack: Pack, *, engine: str, cycle_side: str) -> ReplayResult:
+    """Mean +- SD over every cycle of every trial; metrics on the mean curves where measurement exists."""
+    warnings = []
+    modes = {r.meas is not None for r in results}
+    if len(modes) > 1:
+        warnings.append("some trials have pack markers and some do not: measured curves use the trials that do")
+    n_cycles = sum(len(r.cycles) for r in results)
+    mean_sim, sd_sim, mean_meas, sd_meas, metrics, trunk_dy = {}, {}, {}, {}, {}, ()
+    if n_cycles == 0:
+        warnings.append(f"no full {cycle_side} gait cycle (heel strike to heel strike) in any trial: "
+                        "no gait-normalised curves")
+    else:
+        for ch in CHANNELS:
+            mean_sim[ch], sd_sim[ch] = cyc.ensemble(np.concatenate([r.curves_sim[ch] for r in results]))
+            mk = [r.curves_meas[ch] for r in results if r.meas is not None and len(r.cycles)]
+            if mk:
+                mean_meas[ch], sd_meas[ch] = cyc.ensemble(np.concatenate(mk))
+                metrics[ch] = met.compare(mean_sim[ch], mean_meas[ch])
+        trunk_dy = cyc.ensemble(np.concatenate([r.curves_trunk_dy for r in results]))
+        if n_cycles == 1:
+            warnings.append("one gait cycle: SD curves are undefined (empty)")
+    all_cycles = [c for r in results for c in r.cycles]
+    phases = cyc.phase_summary(all_cycles) if all_cycles else {}
+    return ReplayResult(pack=pack, engine=engine, cycle_side=cycle_side, trials=results, mean_sim=mean_sim,
+                        sd_sim=sd_sim, mean_meas=mean_meas, sd_meas=sd_meas, trunk_dy=trunk_dy, metrics=metrics,
+                        phases=phases, warnings=tuple(warnings))
+
+
+# ------------------------------------------------------------------------------------------------ outputs
+def timeseries_frame(res: ReplayResult) -> pd.DataFrame:
+    """Per-sample table of every trial: trial, time_s, cycle, gait_pct, trunk CoM, sim_* and meas_* channels."""
+    frames = []
+    any_meas = any(r.meas is not None for r in res.trials)
+    for r in res.trials:
+        t = r.trial.time_s
+        d = {"trial": r.trial.name, "time_s": t}
+        cyc_i = np.full(len(t), np.nan)
+        pct = np.full(len(t), np.nan)
+        for k, c in enumerate(r.cycles):
+            i = (t >= c.start_s) & (t < c.end_s)
+            cyc_i[i] = k
+            pct[i] = 100.0 * (t[i] - c.start_s) / c.duration_s
+        d["cycle"] = cyc_i
+        d["gait_pct"] = pct
+        pos = r.trial.trunk.samples.pos_m
+        for i, ax in enumerate("xyz"):
+            d[f"trunk_pos_{ax}_m"] = pos[:, i]
+        sc = r.sim.columns()
+        for ch in CHANNELS + SPLIT_COLUMNS:
+            d[f"sim_{ch}"] = sc[ch]
+        if any_meas:
+            mc = r.meas.columns() if r.meas is not None else {}
+            for ch in CHANNELS:
+                d[f"meas_{ch}"] = mc.get(ch, np.full(len(t), np.nan))
+        frames.append(pd.DataFrame(d))
+    return pd.concat(frames, ignore_index=True)
+
+
+def cycles_frame(res: ReplayResult) -> pd.DataFrame:
+    """Gait-normalised table: gait_pct 0..100, then <sim|meas>_<channel>_<mean|sd>, trunk_dy_m_<mean|sd>."""
+    d = {"gait_pct": np.arange(N_POINTS, dtype=float)}
+    if res.n_cycles:
+        d["trunk_dy_m_mean"], d["trunk_dy_m_sd"] = res.trunk_dy
+    for ch in CHANNELS:
+        if ch in res.mean_sim:
+            d[f"sim_{ch}_mean"], d[f"sim_{ch}_sd"] = res.mean_sim[ch], res.sd_sim[ch]
+    for ch in CHANNELS:
+        if ch in res.mean_meas:
+            d[f"meas_{ch}_mean"], d[f"meas_{ch}_sd"] = res.mean_meas[ch], res.sd_meas[ch]
+    return pd.DataFrame(d)
+
+
+def _f(x):
+    """JSON-safe float: NaN/inf -> None."""
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _clean(o):
+    if isinstance(o, dict):
+        return {str(k): _clean(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_clean(v) for v in o]
+    if isinstance(o, (float, np.floating)):
+        return _f(o)
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.ndarray):
+        return _clean(o.tolist())
+    return o
+
+
+def trial_summary(r: TrialResult, mass_kg: float) -> dict:
+    tr, sim = r.trial, r.sim
+    R = tr.trunk.samples.R_trunk_to_world
+    tilt = np.degrees(np.arccos(np.clip(R[:, 1, 1], -1.0, 1.0)))
+    out = {
+        "file": str(tr.path), "mode": "compare" if r.meas is not None else "simulate-only",
+        "frames": int(len(tr.time_s)), "rate_hz": tr.rate_hz, "first_frame": tr.first_frame,
+        "span_s": [float(tr.time_s[0]), float(tr.time_s[-1])],
+        "lab": {"up": tr.lab_up, "forward": tr.lab_forward, "how": tr.lab_how},
+        "trunk_set": tr.resolved.trunk_set, "trunk_markers": dict(tr.resolved.trunk),
+        "pack_markers": list(tr.pack_labels),
+        "event_source": tr.event_source,
+        "events": [{"time_s": e.time_s, "side": e.side, "kind": e.kind, "source": e.source} for e in tr.events],
+        "strides": r.strides,
+        "cycles": [{"start_s": c.start_s, "end_s": c.end_s, "duration_s": c.duration_s, "phases": c.phases}
+                   for c in r.cycles],
+        "rejected_cycles": [{"start_s": c.start_s, "end_s": c.end_s, "reason": rc.reason}
+                            for rc in r.rejected for c in [rc.cycle]],
+        "initial_state": sim.info.get("initial_state"),
+        "mean_trunk_tilt_deg": float(tilt.mean()),
+        "sim_Fp_y_mean_N": float(sim.Fp_N[:, 1].mean()),
+        "mg_cos_tilt_N": float(np.mean(R[:, 1, 1])) * G_MPS2 * mass_kg,
+        "sim_u_range_mm": [float(sim.u_m.min() * 1e3), float(sim.u_m.max() * 1e3)],
+        "warnings": list(tr.warnings),
+    }
+    if r.meas is not None:
+        out["meas_u_range_mm"] = [float(r.meas.u_m.min() * 1e3), float(r.meas.u_m.max() * 1e3)]
+        out["meas_Fp_y_mean_N"] = float(r.meas.Fp_N[:, 1].mean())
+        out["pack_fit_rms_mm"] = float(np.sqrt(np.mean(r.meas.fit_rms_m ** 2)) * 1e3)
+        out["pack_tilt_max_deg"] = float(np.degrees(r.meas.tilt_rad.max()))
+    return out
+
+
+def summary_dict(res: ReplayResult) -> dict:
+    trials = [trial_summary(r, res.pack.mass_kg) for r in res.trials]
+    return _clean({
+        "pack": res.pack.source, "mass_kg": res.pack.mass_kg, "engine": res.engine, "cycle_side": res.cycle_side,
+        "mode": "compare" if res.compared else "simulate-only",
+        "channels": list(CHANNELS), "cycles_total": res.n_cycles,
+        "phases": res.phases, "phases_text": cyc.format_phases(res.phases) if res.phases else "",
+        "trials": trials,
+        "metrics": res.metrics,
+        "warnings": list(res.warnings) + [f"{Path(t['file']).name}: {w}" for t in trials for w in t["warnings"]],
+    })
+
+
+def write_replay(res: ReplayResult, out_dir: str | Path) -> dict[str, Path]:
+    """DIR/timeseries.csv, DIR/cycles.csv, DIR/summary.json (each written atomically)."""
+    out = Path(out_dir)
+    if not out.is_dir():
+        raise PackmjError(f"{out}: output folder does not exist")
+    ts, cy, sm = timeseries_frame(res), cycles_frame(res), summary_dict(res)
+    paths = {"timeseries": out / "timeseries.csv", "cycles": out / "cycles.csv", "summary": out / "summary.json"}
+    write_atomic(paths["timeseries"], lambda tmp: ts.to_csv(tmp, index=False, float_format="%.10g"))
+    write_atomic(paths["cycles"], lambda tmp: cy.to_csv(tmp, index=False, float_format="%.10g"))
+    write_atomic(paths["summary"], lambda tmp: Path(tmp).write_text(json.dumps(sm, indent=1), encoding="utf-8"))
+    return paths
+
+
+def summary_text(res: ReplayResult) -> str:
+    """The one-screen summary printed by ``packmj replay``."""
+    sm = summary_dict(res)
+    lines = [f"packmj replay: {len(res.trials)} trial(s), pack {res.pack.mass_kg:g} kg, engine {res.engine}, "
+             f"{res.n_cycles} {res.cycle_side} gait cycle(s), {sm['mode']}"]
+    for t in sm["trials"]:
+        st = ", ".join(f"{s['side'][0].upper()} {s['start_s']:.2f}-{s['end_s']:.2f} s" for s in t["strides"]) or "none"
+        lines.append(f"  {Path(t['file']).name}: {t['span_s'][0]:.2f}-{t['span_s'][1]:.2f} s at {t['rate_hz']:g} Hz, "
+                     f"lab up {t['lab']['up']} forward {t['lab']['forward']}, trunk {t['trunk_set']}, "
+                     f"events {t['event_source']}, {len(t['cycles'])} cycle(s); strides {st}")
+        lines.append(f"    sim u {t['sim_u_range_mm'][0]:.1f}..{t['sim_u_range_mm'][1]:.1f} mm, mean Fp_y "
+                     f"{t['sim_Fp_y_mean_N']:.1f} N (m g cos tilt {t['mg_cos_tilt_N']:.1f} N, tilt "
+                     f"{t['mean_trunk_tilt_deg']:.1f} deg)"
+                     + (f"; measured u {t['meas_u_range_mm'][0]:.1f}..{t['meas_u_range_mm'][1]:.1f} mm, "
+                        f"mean Fp_y {t['meas_Fp_y_mean_N']:.1f} N" if "meas_u_range_mm" in t else ""))
+    if sm["phases_text"]:
+        lines.append(f"  {sm['phases_text']}")
+    if res.metrics:
+        lines.append(f"  {'channel':<12}{'sim mean':>10}{'meas mean':>11}{'RMSE':>10}{'nRMSE':>8}{'r':>7}")
+        for ch, m in res.metrics.items():
+            lines.append(f"  {ch:<12}{np.mean(res.mean_sim[ch]):>10.4g}{np.mean(res.mean_meas[ch]):>11.4g}"
+                         f"{m['rmse']:>10.3g}{m['nrmse']:>8.3f}{m['r']:>7.3f}")
+    elif res.mean_sim:
+        for ch in ("u_m", "Fp_y_N"):
+            a = res.mean_sim[ch]
+            lines.append(f"  sim {ch} over the cycle: {a.min():.4g} .. {a.max():.4g} (mean {a.mean():.4g})")
+    for w in sm["warnings"]:
+        lines.append(f"  warning: {w}")
+    return "\n".join(lines)

@@ -1,0 +1,222 @@
+"""The virtual lab: realistic measured trials from a real (or generated) trunk motion and a *truth* pack model.
+
+No public backpack measurement exists, so packmj makes its own. A trunk motion source (a real trial through
+``load_trial``, or the walking generator) is resampled at the lab rate; a truth model says where the pack is
+at every sample; trunk landmarks (C7, T8, IJ, PX on a standard thorax) and pack markers (8 corners of the pack
+box unless the truth pack lists its own ``[pack.markers]``) are placed on the two bodies, marker noise and
+optional gaps are added, and the lot is written in a lab frame as a C3D file with the gait events, beside the
+marker map and pack file that replay it and the truth itself (``truth.csv``).
+
+Truth models: anything with ``run(trunk) -> TruthRun`` (pack response plus the pack's pose). ``CoreTruth`` is
+the paper's model (packmj's engine); models with extra effects plug in the same way.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+import pandas as pd
+
+from .errors import PackmjError
+from .events import GaitEvent
+from .gait import WalkingGait, walking_trunk_motion
+from .kinematics import axis_vector, lab_to_paper
+from .markermap import DEFAULT_COM_OFFSET_M
+from .mocap import MarkerTrial, write_c3d
+from .pack import G_MPS2, Pack, pack_to_toml
+from .response import PackResponse, write_atomic
+from .simulate import make_engine
+from .trunk import TrunkMotion
+
+#: Thorax landmarks on a standard adult thorax, trunk axes, relative to IJ, m. The ISB frame built from them is
+#: exactly the trunk frame: the C7/IJ and T8/PX midpoints lie on one vertical line, all four in the x-y plane.
+STANDARD_THORAX_FROM_IJ_M = {
+    "C7": (-0.14, 0.04, 0.0),
+    "T8": (-0.16, -0.13, 0.0),
+    "IJ": (0.0, 0.0, 0.0),
+    "PX": (0.02, -0.17, 0.0),
+}
+#: Default pack box (depth x, height y, width z), m: the default pack's inertia box.
+DEFAULT_PACK_BOX_M = (0.20, 0.50, 0.35)
+
+
+@dataclass(frozen=True)
+class TruthRun:
+    """What a truth model says happened: the response and the pack's pose (paper frame) at every sample."""
+
+    response: PackResponse
+    pack_pos_m: np.ndarray         # (N,3) pack CoM, world
+    R_pack_to_world: np.ndarray    # (N,3,3)
+
+
+class TruthModel(Protocol):
+    pack: Pack
+
+    def run(self, trunk: TrunkMotion) -> TruthRun: ...
+
+
+@dataclass(frozen=True)
+class CoreTruth:
+    """The paper's model as truth: the pack slides along y_t, starting at its static sag at the first sample."""
+
+    pack: Pack
+    engine: str = "mujoco"
+
+    def run(self, trunk: TrunkMotion) -> TruthRun:
+        s = trunk.samples
+        g_y = float(s.R_trunk_to_world[0][:, 1] @ np.array([0.0, -G_MPS2, 0.0]))
+        resp = make_engine(self.pack, trunk, self.engine).run(self.pack.static_sag_m(g_y), 0.0)
+        r = self.pack.d_m[None, :] + resp.u_m[:, None] * np.array([0.0, 1.0, 0.0])
+        pos = s.pos_m + np.einsum("nij,nj->ni", s.R_trunk_to_world, r)
+        return TruthRun(response=resp, pack_pos_m=pos, R_pack_to_world=s.R_trunk_to_world)
+
+
+def box_corners_m(box_m=DEFAULT_PACK_BOX_M) -> tuple[tuple[str, tuple[float, float, float]], ...]:
+    """8 pack corner markers PK1..PK8 at (±x/2, ±y/2, ±z/2) about the pack CoM: x varies slowest."""
+    hx, hy, hz = (0.5 * float(v) for v in box_m)
+    out, k = [], 1
+    for sx in (1, -1):
+        for sy in (1, -1):
+            for sz in (1, -1):
+                out.append((f"PK{k}", (sx * hx, sy * hy, sz * hz)))
+                k += 1
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class SynthOptions:
+    rate_hz: float = 100.0
+    noise_m: float = 0.5e-3            # marker noise, SD per coordinate
+    gaps: int = 0                      # number of short gaps put into random markers
+    gap_frames: tuple[int, int] = (2, 8)
+    seed: int = 0
+    lab_up: str = "+Z"
+    lab_forward: str = "+X"
+    box_m: tuple[float, float, float] = DEFAULT_PACK_BOX_M
+    com_offset_m: tuple[float, float, float] = DEFAULT_COM_OFFSET_M
+
+
+@dataclass(frozen=True)
+class SynthTrial:
+    """A virtual-lab trial: the lab-frame markers (as written to C3D), the truth, and files to replay it."""
+
+    markers: MarkerTrial
+    truth: TruthRun
+    pack: Pack                 # the pack file written (truth parameters + [pack.markers])
+    marker_map_toml: str
+    time_offset_s: float       # source time of the synthetic trial's t = 0
+
+
+def gait_source(gait: WalkingGait | None = None, n_cycles: int = 10) -> tuple[TrunkMotion, list[GaitEvent]]:
+    """The walking generator as a trunk source, with its events (t = 0 at left heel strike; the generator's
+    double support is 10 % of the stride: right toe-off 10 %, right heel strike 50 %, left toe-off 60 %)."""
+    gait = gait or WalkingGait()
+    trunk = walking_trunk_motion(gait, n_cycles=n_cycles, sample_rate_hz=200.0)
+    T = 2.0 / gait.step_frequency_hz
+    evs = []
+    for k in range(n_cycles + 1):
+        for frac, side, kind in ((0.0, "left", "heel_strike"), (0.1, "right", "toe_off"),
+                                 (0.5, "right", "heel_strike"), (0.6, "left", "toe_off")):
+            t = (k + frac) * T
+            if t <= trunk.t_end_s + 1e-9:
+                evs.append(GaitEvent(t, side, kind, "generator"))
+    return trunk, evs
+
+
+def _resample(trunk: TrunkMotion, rate_hz: float) -> TrunkMotion:
+    n = int(np.floor((trunk.t_end_s - trunk.t0_s) * rate_hz + 1e-9)) + 1
+    if n < 10:
+        raise PackmjError(f"{trunk.source}: too short to resample at {rate_hz} Hz")
+    s = trunk.evaluate_since_start(np.arange(n) / rate_hz)
+    return TrunkMotion(np.arange(n) / rate_hz, s.pos_m, s.quat_wxyz, source=trunk.source)
+
+
+def synthesize(trunk: TrunkMotion, events: list[GaitEvent], truth: TruthModel,
+               opts: SynthOptions = SynthOptions(), *, name: str = "synth") -> SynthTrial:
+    """A measured trial from trunk motion + truth model (see module docstring). Time starts at 0."""
+    t_off = trunk.t0_s
+    tr = _resample(trunk, opts.rate_hz)
+    run = truth.run(tr)
+    s = tr.samples
+    pack = truth.pack
+    if not pack.markers_m:
+        pack = replace(pack, markers_m=box_corners_m(opts.box_m))
+    com_off = np.asarray(opts.com_offset_m)
+    pos: dict[str, np.ndarray] = {}
+    for lab, v in STANDARD_THORAX_FROM_IJ_M.items():
+        pos[lab] = s.pos_m + np.einsum("nij,j->ni", s.R_trunk_to_world, np.asarray(v) - com_off)
+    for lab, v in pack.markers_m:
+        pos[lab] = run.pack_pos_m + np.einsum("nij,j->ni", run.R_pack_to_world, np.asarray(v))
+    rng = np.random.default_rng(opts.seed)
+    labels = tuple(pos)
+    xyz = np.stack([pos[k] for k in labels], axis=1)
+    xyz = xyz + rng.normal(0.0, opts.noise_m, xyz.shape)
+    n = len(s.t_s)
+    for _ in range(opts.gaps):
+        k = int(rng.integers(len(labels)))
+        length = int(rng.integers(opts.gap_frames[0], opts.gap_frames[1] + 1))
+        a = int(rng.integers(5, max(6, n - length - 5)))
+        xyz[a:a + length, k] = np.nan
+    R = lab_to_paper(opts.lab_up, opts.lab_forward)
+    xyz_lab = xyz @ R  # v_lab = R^T v_paper, row-vector form
+    t = np.arange(n) / opts.rate_hz
+    evs = tuple(GaitEvent(e.time_s - t_off, e.side, e.kind, "c3d") for e in events
+                if -1e-9 <= e.time_s - t_off <= t[-1] + 1e-9)
+    mt = MarkerTrial(path=Path(f"{name}.c3d"), rate_hz=opts.rate_hz, time_s=t, first_frame=1, labels=labels,
+                     xyz_m=xyz_lab, units="m", events=evs)
+    mmap = marker_map_toml(opts)
+    return SynthTrial(markers=mt, truth=run, pack=pack, marker_map_toml=mmap, time_offset_s=t_off)
+
+
+def marker_map_toml(opts: SynthOptions) -> str:
+    """The marker map that replays a virtual-lab trial."""
+    off = ", ".join(repr(float(x)) for x in opts.com_offset_m)
+    return (
+        "# packmj virtual-lab marker map: ISB thorax landmarks on a standard thorax (packmj.synth)\n"
+        "[lab]\n"
+        f'up = "{opts.lab_up}"\n'
+        f'forward = "{opts.lab_forward}"\n'
+        "\n[thorax]\n"
+        'set = "isb"\nC7 = "C7"\nT8 = "T8"\nIJ = "IJ"\nPX = "PX"\n'
+        f"com_offset_m = [{off}]  # trunk CoM from IJ, trunk axes, m\n"
+        "\n[events]\n"
+        'source = "c3d"\n'
+    )
+
+
+def truth_frame(st: SynthTrial) -> pd.DataFrame:
+    """The truth table: simulate-output columns on the synthetic time axis, plus the pack pose (paper frame)."""
+    cols = st.truth.response.columns()
+    df = pd.DataFrame(cols)
+    df["time_s"] = st.markers.time_s
+    for i, ax in enumerate("xyz"):
+        df[f"pack_pos_{ax}_m"] = st.truth.pack_pos_m[:, i]
+    return df
+
+
+def write_synth(st: SynthTrial, out_dir: str | Path, *, name: str = "trial") -> dict[str, Path]:
+    """Write DIR/<name>.c3d, DIR/markers.toml, DIR/pack.toml, DIR/truth.csv, DIR/synth.json; returns the paths."""
+    out = Path(out_dir)
+    if not out.is_dir():
+        raise PackmjError(f"{out}: output folder does not exist")
+    paths = {"c3d": out / f"{name}.c3d", "markers": out / "markers.toml", "pack": out / "pack.toml",
+             "truth": out / "truth.csv", "info": out / "synth.json"}
+    header = ("virtual-lab truth pack (packmj synth): pack markers in [pack.markers], pack frame, rel. pack CoM")
+    write_c3d(paths["c3d"], st.markers)
+    write_atomic(paths["markers"], lambda tmp: Path(tmp).write_text(st.marker_map_toml, encoding="utf-8"))
+    write_atomic(paths["pack"], lambda tmp: Path(tmp).write_text(pack_to_toml(st.pack, header), encoding="utf-8"))
+    df = truth_frame(st)
+    write_atomic(paths["truth"], lambda tmp: df.to_csv(tmp, index=False, float_format="%.17g"))
+    info = {"rate_hz": st.markers.rate_hz, "frames": int(len(st.markers.time_s)), "labels": list(st.markers.labels),
+            "events": [e.__dict__ for e in st.markers.events], "source_time_offset_s": st.time_offset_s,
+            "missing_samples": int(np.isnan(st.markers.xyz_m[..., 0]).sum())}
+    write_atomic(paths["info"], lambda tmp: Path(tmp).write_text(json.dumps(info, indent=1), encoding="utf-8"))
+    return paths
+
+
+__all__ = ["CoreTruth", "SynthOptions", "SynthTrial", "TruthRun", "box_corners_m", "gait_source", "synthesize",
+           "write_synth", "STANDARD_THORAX_FROM_IJ_M", "axis_vector"]

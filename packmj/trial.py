@@ -1,0 +1,202 @@
+"""A measured trial, ready for the engine: file -> markers in the paper frame -> filtered trunk motion + events.
+
+``load_trial`` reads a C3D or TRC file (packmj.mocap), resolves the marker map against its labels, keeps the
+span where every marker it needs is present (short gaps filled, long ones refused), maps the lab axes onto
+the paper frame (x forward, y up, z right), low-pass filters the markers, builds the thorax frame and the
+trunk CoM motion, and finds the gait events (C3D EVENT group, else force plates / GRF, else foot kinematics).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import events as ev
+from .errors import PackmjError
+from .kinematics import body_motion, detect_lab_axes, lab_to_paper, lowpass, thorax_frame
+from .markermap import MarkerMap, ResolvedMap, resolve
+from .mocap import MarkerTrial, read_trial, usable_window
+from .pack import Pack
+from .trunk import TrunkMotion
+
+
+@dataclass(frozen=True)
+class Trial:
+    """A trial in the paper frame. markers: label -> (N,3) filtered positions, m, on time_s."""
+
+    path: Path
+    time_s: np.ndarray
+    rate_hz: float
+    trunk: TrunkMotion
+    markers: dict
+    resolved: ResolvedMap
+    pack_labels: tuple[str, ...]          # pack markers present (empty: simulate-only)
+    events: tuple[ev.GaitEvent, ...]
+    event_source: str
+    lab_up: str
+    lab_forward: str
+    lab_how: str
+    first_frame: int
+    warnings: tuple[str, ...] = field(default=())
+
+    @property
+    def name(self) -> str:
+        return self.path.name
+
+    @property
+    def has_pack_markers(self) -> bool:
+        return bool(self.pack_labels)
+
+    def pack_markers_m(self) -> np.ndarray:
+        """(N, K, 3) filtered pack marker positions, in pack_labels order."""
+        return np.stack([self.markers[k] for k in self.pack_labels], axis=1)
+
+
+def _pack_labels(raw: MarkerTrial, pack: Pack | None, warnings: list[str]) -> tuple[str, ...]:
+    if pack is None or not pack.markers_m:
+        return ()
+    present = tuple(k for k in pack.marker_labels if raw.has(k))
+    missing = [k for k in pack.marker_labels if not raw.has(k)]
+    if not present:
+        warnings.append(f"no pack markers ({', '.join(pack.marker_labels[:3])}, ...) in the trial: simulate-only")
+        return ()
+    if len(present) < 3:
+        raise PackmjError(f"{raw.path}: only {len(present)} of the pack's {len(pack.marker_labels)} markers are in the "
+                          f"trial ({', '.join(present)}); the pack pose needs at least 3")
+    if missing:
+        warnings.append(f"pack markers not in the trial: {', '.join(missing)}; fitting the pose to {len(present)}")
+    return present
+
+
+def _event_markers(raw: MarkerTrial, rm: ResolvedMap, cutoff_hz: float, t0: float, t1: float, warnings):
+    """Feet and pelvis markers (lab frame, filtered) over the longest span inside [t0, t1] where all are present.
+
+    Returns (time_s, {'lh','rh','lt','rt': (M,3)}, pelvis (M,3)) or None without both heels and a pelvis.
+    """
+    labels = tuple(rm.feet.get(k) for k in ("left_heel", "right_heel", "left_toe", "right_toe"))
+    if not (labels[0] and labels[1] and rm.pelvis):
+        return None
+    use = tuple(x for x in labels if x) + tuple(x for x in rm.pelvis if x not in labels)
+    i = (raw.time_s >= t0 - 1e-9) & (raw.time_s <= t1 + 1e-9)
+    ok = np.all([raw.valid(k) for k in use], axis=0) & i
+    if not ok.any():
+        return None
+    # longest run of frames where every event marker is present
+    d = np.diff(np.concatenate([[0], ok.astype(int), [0]]))
+    starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+    k = int(np.argmax(ends - starts))
+    a, b = starts[k], ends[k]
+    if (b - a) / raw.rate_hz < 0.5:
+        return None
+    if (b - a) < i.sum():
+        warnings.append(f"kinematic events from {raw.time_s[a]:.3f}-{raw.time_s[b - 1]:.3f} s only "
+                        "(foot/pelvis markers missing elsewhere)")
+    pick = {k: lowpass(raw.marker(k)[a:b], raw.rate_hz, cutoff_hz, where=str(raw.path)) for k in use}
+    return raw.time_s[a:b], {role: pick[lab] for role, lab in zip(("lh", "rh", "lt", "rt"), labels) if lab}, \
+        np.mean([pick[k] for k in rm.pelvis], axis=0)
+
+
+def load_trial(path: str | Path, mm: MarkerMap, *, pack: Pack | None = None, grf: str | Path | None = None) -> Trial:
+    """Read and prepare one trial (see module docstring). pack: supplies [pack.markers] (None: trunk only)."""
+    path = Path(path)
+    raw = read_trial(path, units=None if mm.units == "auto" else mm.units, grf=grf)
+    warnings = list(raw.warnings)
+    rm = resolve(mm, raw.has, str(path))
+    warnings += [f"marker map: {n}" for n in rm.notes]
+    pack_labels = _pack_labels(raw, pack, warnings)
+    need = rm.trunk_labels + pack_labels
+    win = usable_window(raw, need, max_fill_s=mm.max_gap_s)
+    warnings += [w for w in win.warnings if w not in warnings]
+    t = win.time_s
+    # Exact uniform time axis (the file's rate), as the engines step on it.
+    t = t[0] + np.arange(len(t)) / win.rate_hz
+    lm_lab = {role: win.marker(lab) for role, lab in rm.trunk.items()}
+
+    # Lab axes -> paper frame.
+    feet = _event_markers(raw, rm, mm.cutoff_hz, t[0], t[-1], warnings)
+    top = lm_lab["IJ"]
+    if feet is not None:
+        ft, fm, pelvis = feet
+        i0 = np.searchsorted(t, ft[0] - 1e-9)
+        n = min(len(ft), len(t) - i0)
+        bottom = np.full_like(top, np.nan)
+        bottom[i0:i0 + n] = 0.5 * (fm["lh"][:n] + fm["rh"][:n])
+        front = back = None
+        if "lt" in fm and "rt" in fm:
+            front = np.full_like(top, np.nan)
+            back = np.full_like(top, np.nan)
+            front[i0:i0 + n] = 0.5 * (fm["lt"][:n] + fm["rt"][:n])
+            back[i0:i0 + n] = bottom[i0:i0 + n]
+    else:
+        bottom = lm_lab.get("sacrum")
+        front = back = None
+    if front is None:
+        if "C7" in lm_lab:
+            front, back = lm_lab["IJ"], lm_lab["C7"]
+        elif "sacrum" in lm_lab:
+            front, back = lm_lab["IJ"], lm_lab["sacrum"]
+    if bottom is None:
+        if mm.up == "auto":
+            raise PackmjError(f"{path}: cannot tell the lab's up axis without foot or pelvis markers; set [lab] up")
+        bottom = top
+    up, fwd, how = detect_lab_axes(time_s=t, top_m=top, bottom_m=bottom, travel_m=top, front_m=front, back_m=back,
+                                   up=mm.up, forward=mm.forward, where=str(path))
+    R = lab_to_paper(up, fwd)
+
+    def to_paper(x):
+        return x @ R.T
+
+    labels = tuple(dict.fromkeys(rm.trunk_labels + pack_labels))
+    where = str(path)
+    markers = {k: lowpass(to_paper(win.marker(k)), win.rate_hz, mm.cutoff_hz, where=where) for k in labels}
+    lm = {role: markers[lab] for role, lab in rm.trunk.items()}
+    R_trunk = thorax_frame(rm.trunk_set, lm, where=where)
+    trunk = body_motion(t, lm["IJ"], R_trunk, mm.com_offset_m, source=f"{path} trunk")
+
+    # Gait events.
+    events, source = _find_events(raw, mm, rm, R, feet, warnings)
+    return Trial(path=path, time_s=t, rate_hz=win.rate_hz, trunk=trunk, markers=markers, resolved=rm,
+                 pack_labels=pack_labels, events=tuple(events), event_source=source, lab_up=up, lab_forward=fwd,
+                 lab_how=how, first_frame=win.first_frame, warnings=tuple(warnings))
+
+
+def _find_events(raw: MarkerTrial, mm: MarkerMap, rm: ResolvedMap, R: np.ndarray, feet, warnings):
+    """Events from the preferred source that yields at least one full cycle; the source's name."""
+    want = mm.event_source
+    tried = []
+    if want in ("auto", "c3d"):
+        if raw.events:
+            return list(raw.events), "c3d"
+        tried.append("no C3D EVENT group")
+    if want in ("auto", "forces"):
+        if raw.plates:
+            found = []
+            for p in raw.plates:
+                kw = {}
+                if p.side is None and feet is not None:
+                    ft, fm, _ = feet
+                    kw = dict(heel_left_m=fm["lh"] @ R.T, heel_right_m=fm["rh"] @ R.T, marker_time_s=ft)
+                elif p.side is None:
+                    continue
+                found += ev.events_from_forces(p.time_s, p.force_N @ R.T, p.cop_m @ R.T, side=p.side,
+                                               threshold_N=mm.force_threshold_N, name=p.name, **kw)
+            hs = [e for e in found if e.kind == "heel_strike" and e.side == mm.cycle_side]
+            if len(hs) >= 2 or want == "forces":
+                return sorted(found, key=lambda e: e.time_s), ("grf" if all(p.side for p in raw.plates) else "forceplate")
+            tried.append(f"force plates give {len(hs)} {mm.cycle_side} heel strike(s), a cycle needs 2")
+        else:
+            tried.append("no force plates or GRF")
+    if feet is None:
+        if want == "kinematic":
+            raise PackmjError(f"{raw.path}: kinematic events need both heel markers and pelvis markers "
+                              "([events] left_heel, right_heel, pelvis in the marker map)")
+        warnings.append(f"no gait events ({'; '.join(tried)}; no heel/pelvis markers): no cycles")
+        return [], "none"
+    ft, fm, pelvis = feet
+    found = ev.events_kinematic(ft, fm["lh"] @ R.T, fm["rh"] @ R.T, fm["lt"] @ R.T if "lt" in fm else None,
+                                fm["rt"] @ R.T if "rt" in fm else None, pelvis @ R.T)
+    if tried and want == "auto":
+        warnings.append(f"gait events from foot kinematics (Zeni): {'; '.join(tried)}")
+    return sorted(found, key=lambda e: e.time_s), "kinematic"
