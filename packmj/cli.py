@@ -60,6 +60,84 @@ def cmd_gait(args) -> int:
     return 0
 
 
+def _output_dir(path: str) -> Path:
+    """An output folder: existing, or created if its parent exists (only after the inputs were read)."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise PackmjError(f"{p}: exists and is not a folder; expected an output folder")
+    if not p.exists() and not p.parent.exists():
+        raise PackmjError(f"{p}: parent folder {p.parent} does not exist")
+    return p
+
+
+def cmd_replay(args) -> int:
+    from .markermap import load_marker_map
+    from .pack import load_pack
+    from .replay import replay, summary_text, write_replay
+
+    out = _output_dir(args.out)
+    pack = load_pack(args.pack)
+    mm = load_marker_map(args.markers)
+    if args.cutoff is not None:
+        from dataclasses import replace
+
+        if args.cutoff < 0:
+            raise PackmjError(f"--cutoff {args.cutoff}: expected a cut-off frequency >= 0 Hz (0: no filter)")
+        mm = replace(mm, cutoff_hz=args.cutoff)
+    if args.cycle_side:
+        from dataclasses import replace
+
+        mm = replace(mm, cycle_side=args.cycle_side)
+    res = replay(args.trials, pack, mm, grf=args.grf, engine=args.engine, sim_mode=args.sim)
+    out.mkdir(exist_ok=True)
+    paths = write_replay(res, out)
+    print(summary_text(res))
+    print(f"wrote {', '.join(str(p) for p in paths.values())}")
+    return 0
+
+
+def cmd_synth(args) -> int:
+    from dataclasses import replace
+
+    from .gait import WalkingGait
+    from .markermap import load_marker_map
+    from .pack import load_pack
+    from .synth import CoreTruth, SynthOptions, gait_source, synthesize, write_synth
+    from .trial import load_trial
+
+    out = _output_dir(args.out)
+    pack = load_pack(args.pack)
+    if args.noise_mm < 0 or args.gaps < 0 or args.rate <= 0:
+        raise PackmjError(f"--noise-mm {args.noise_mm}, --gaps {args.gaps}, --rate {args.rate}: expected noise >= 0, "
+                          "gaps >= 0, rate > 0")
+    from .kinematics import lab_to_paper
+    from .markermap import AXES
+
+    for opt, v in (("--lab-up", args.lab_up), ("--lab-forward", args.lab_forward)):
+        if v not in AXES:
+            raise PackmjError(f"{opt} {v!r}: expected one of {', '.join(AXES)}")
+    lab_to_paper(args.lab_up, args.lab_forward)
+    if args.trunk:
+        trial = load_trial(args.trunk, load_marker_map(args.markers), grf=args.grf)
+        trunk, events, what = trial.trunk, list(trial.events), f"trunk motion of {args.trunk}"
+    else:
+        if args.cycles < 1:
+            raise PackmjError(f"--cycles {args.cycles}: expected at least 1 cycle")
+        trunk, events = gait_source(replace(WalkingGait(), speed_mps=args.speed), args.cycles)
+        what = f"generated walking, {args.cycles} strides at {args.speed} m/s"
+    opts = SynthOptions(rate_hz=args.rate, noise_m=args.noise_mm * 1e-3, gaps=args.gaps, seed=args.seed,
+                        lab_up=args.lab_up, lab_forward=args.lab_forward)
+    st = synthesize(trunk, events, CoreTruth(pack), opts, name=args.name)
+    out.mkdir(exist_ok=True)
+    paths = write_synth(st, out, name=args.name)
+    u = st.truth.response.u_m
+    print(f"packmj synth: {what}; {len(st.markers.time_s)} frames at {args.rate:g} Hz, {len(st.markers.labels)} "
+          f"markers, noise {args.noise_mm:g} mm, {args.gaps} gap(s), {len(st.markers.events)} events; truth u "
+          f"{u.min() * 1e3:.1f} .. {u.max() * 1e3:.1f} mm")
+    print(f"wrote {', '.join(str(p) for p in paths.values())}")
+    return 0
+
+
 def cmd_demo(args) -> int:
     from .demo import run_demo
 
@@ -100,6 +178,47 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--vertical-excursion", type=float, default=0.048, help="trunk CoM peak-to-peak, m")
     g.add_argument("--rate", type=float, default=100.0, help="samples per second")
     g.set_defaults(func=cmd_gait)
+
+    r = sub.add_parser("replay", help="replay measured trials in the model and compare over gait cycles",
+                       description="Reads mocap trials (C3D, or TRC with --grf for forces), a pack file (with "
+                       "[pack.markers] to measure the pack) and an optional marker map; writes DIR/timeseries.csv "
+                       "(per sample: trunk CoM, sim_* and meas_* channels), DIR/cycles.csv (gait-%% mean and SD) "
+                       "and DIR/summary.json, and prints a summary. Without pack markers: simulate-only.")
+    r.add_argument("trials", nargs="+", metavar="TRIAL")
+    r.add_argument("--pack", required=True, metavar="PACK.toml")
+    r.add_argument("--markers", metavar="MAP.toml", help="marker map (default: fallback labels, lab axes detected)")
+    r.add_argument("--out", required=True, metavar="DIR")
+    r.add_argument("--grf", action="append", metavar="GRF.mot",
+                   help="OpenSim GRF .mot for a trial (repeat: one per trial, in order)")
+    r.add_argument("--engine", choices=("mujoco", "analytic"), default="mujoco")
+    r.add_argument("--sim", choices=("steady", "continuous"), default="steady",
+                   help="simulated cycle curves: each cycle's steady state (the paper's method, default) or cut "
+                   "from the whole-trial simulation")
+    r.add_argument("--cutoff", type=float, metavar="HZ", help="low-pass cut-off (default 15 Hz or the map's)")
+    r.add_argument("--cycle-side", choices=("left", "right"), help="gait cycle = heel strike to heel strike of this "
+                   "side (default left, or the map's)")
+    r.set_defaults(func=cmd_replay)
+
+    y = sub.add_parser("synth", help="virtual lab: make a measured trial from trunk motion and a truth pack",
+                       description="Reads a truth pack file and a trunk motion source (a real trial with --trunk, "
+                       "else the walking generator); writes DIR/NAME.c3d (trunk landmarks C7, T8, IJ, PX and pack "
+                       "markers, noise, gaps, gait events), DIR/markers.toml and DIR/pack.toml (to replay it), "
+                       "DIR/truth.csv (the true response and pack pose) and DIR/synth.json.")
+    y.add_argument("--pack", required=True, metavar="TRUTH.toml")
+    y.add_argument("--out", required=True, metavar="DIR")
+    y.add_argument("--trunk", metavar="TRIAL", help="real trial (C3D/TRC) whose trunk motion drives the pack")
+    y.add_argument("--markers", metavar="MAP.toml", help="marker map of the --trunk trial")
+    y.add_argument("--grf", metavar="GRF.mot", help="GRF .mot of the --trunk trial (events)")
+    y.add_argument("--cycles", type=int, default=10, help="strides of generated walking (no --trunk)")
+    y.add_argument("--speed", type=float, default=1.6, help="generated walking speed, m/s")
+    y.add_argument("--rate", type=float, default=100.0, help="marker rate, Hz")
+    y.add_argument("--noise-mm", type=float, default=0.5, help="marker noise SD per coordinate, mm")
+    y.add_argument("--gaps", type=int, default=0, help="short gaps (2-8 frames) put into random markers")
+    y.add_argument("--seed", type=int, default=0)
+    y.add_argument("--lab-up", default="+Z", help="lab axis that is up in the C3D (default +Z)")
+    y.add_argument("--lab-forward", default="+X", help="lab axis of the walking direction (default +X)")
+    y.add_argument("--name", default="trial", help="C3D file name (without .c3d)")
+    y.set_defaults(func=cmd_synth)
 
     d = sub.add_parser("demo", help="simulate the default pack on the default walking gait",
                        description="Writes trunk_motion.csv, pack.toml, response.csv (from rest), "

@@ -1,10 +1,18 @@
 """Replay measured trials in the model and compare with the measured pack over gait cycles (paper Figs. 6-11).
 
-For each trial: the engine is driven by the measured trunk motion (from the measured u, u_dot at the first
-sample when pack markers exist, else from the static sag); the measured pack channels follow from the pack
-markers (packmj.measured). Every channel is cut into gait cycles (heel strike to heel strike of the cycle
-side, left by default), time-normalised to 0-100 % (101 points), and averaged over all cycles of all trials
-(mean +- SD), simulated and measured; the agreement metrics compare the two mean curves per channel.
+For each trial: the engine is driven by the measured trunk motion over the whole trial (from the measured u,
+u_dot at the first sample when pack markers exist, else from the static sag): the per-sample ``sim_``
+channels. The measured pack channels follow from the pack markers (packmj.measured). Every channel is cut
+into gait cycles (heel strike to heel strike of the cycle side, left by default), time-normalised to
+0-100 % (101 points), and averaged over all cycles of all trials (mean +- SD), simulated and measured; the
+agreement metrics compare the two mean curves per channel.
+
+Simulated cycle curves, ``sim_mode``:
+- ``steady`` (default, the paper's method, its section 2.4): each measured cycle, taken as periodic, is
+  simulated to its steady state (Newton shooting); no start-up transient, and a single-stride trial gives
+  the pack's response in continued walking.
+- ``continuous``: the cycles are cut from the whole-trial simulation.
+
 """
 
 from __future__ import annotations
@@ -24,11 +32,14 @@ from .markermap import MarkerMap
 from .measured import MeasuredPack, measure_pack
 from .pack import G_MPS2, Pack
 from .response import OUTPUT_COLUMNS, SPLIT_COLUMNS, PackResponse, write_atomic
-from .simulate import make_engine
+from .kinematics import continuous_quat_wxyz
+from .simulate import make_engine, steady_state
 from .trial import Trial, load_trial
+from .trunk import TrunkMotion
 
 #: Channels compared over the gait cycle (simulate-output names).
 CHANNELS = OUTPUT_COLUMNS[1:]
+SIM_MODES = ("steady", "continuous")
 N_POINTS = 101
 
 
@@ -50,6 +61,7 @@ class ReplayResult:
     pack: Pack
     engine: str
     cycle_side: str
+    sim_mode: str
     trials: list
     mean_sim: dict = field(default_factory=dict)   # channel -> (101,)
     sd_sim: dict = field(default_factory=dict)
@@ -91,8 +103,22 @@ def _strides(trial: Trial) -> list[dict]:
     return sorted(out, key=lambda s: s["start_s"])
 
 
-def replay_trial(trial: Trial, pack: Pack, *, engine: str = "mujoco", cycle_side: str = "left") -> TrialResult:
+def _steady_cycle(pack: Pack, trial: Trial, c, engine: str) -> tuple[np.ndarray, dict]:
+    """The periodic steady state over one measured cycle: (times, simulate-output columns)."""
+    n = max(int(round(c.duration_s * trial.rate_hz)), 50) + 1
+    t = np.linspace(c.start_s, c.end_s, n)
+    s = trial.trunk.evaluate(t)
+    tm = TrunkMotion(t, s.pos_m, continuous_quat_wxyz(s.R_trunk_to_world), periodic=True,
+                     source=f"{trial.path} cycle {c.start_s:.3f}-{c.end_s:.3f} s")
+    ss = steady_state(pack, tm, engine=engine, method="shooting")
+    return t, ss.response.columns()
+
+
+def replay_trial(trial: Trial, pack: Pack, *, engine: str = "mujoco", cycle_side: str = "left",
+                 sim_mode: str = "steady") -> TrialResult:
     """Simulate one prepared trial, measure its pack (if it has pack markers) and cut both into cycles."""
+    if sim_mode not in SIM_MODES:
+        raise PackmjError(f"unknown simulation mode {sim_mode!r}; expected one of {', '.join(SIM_MODES)}")
     where = str(trial.path)
     meas = measure_pack(pack, trial.trunk, trial.pack_markers_m(), trial.pack_labels, where=where) \
         if trial.has_pack_markers else None
@@ -107,8 +133,9 @@ def replay_trial(trial: Trial, pack: Pack, *, engine: str = "mujoco", cycle_side
     y_com = trial.trunk.samples.pos_m[:, 1]
     cs, cm, dy = {ch: [] for ch in CHANNELS}, {ch: [] for ch in CHANNELS} if meas is not None else {}, []
     for c in cycles:
+        ts, cols = _steady_cycle(pack, trial, c, engine) if sim_mode == "steady" else (t, sim_cols)
         for ch in CHANNELS:
-            cs[ch].append(cyc.normalise(t, sim_cols[ch], c, N_POINTS))
+            cs[ch].append(cyc.normalise(ts, cols[ch], c, N_POINTS))
             if meas is not None:
                 cm[ch].append(cyc.normalise(t, meas_cols[ch], c, N_POINTS))
         y = cyc.normalise(t, y_com, c, N_POINTS)
@@ -119,7 +146,8 @@ def replay_trial(trial: Trial, pack: Pack, *, engine: str = "mujoco", cycle_side
                        curves_trunk_dy=np.array(dy).reshape(len(cycles), N_POINTS))
 
 
-def replay(paths, pack: Pack, mm: MarkerMap, *, grf=None, engine: str = "mujoco") -> ReplayResult:
+def replay(paths, pack: Pack, mm: MarkerMap, *, grf=None, engine: str = "mujoco", sim_mode: str = "steady",
+           progress=None) -> ReplayResult:
     """Load, simulate, measure and compare every trial; ensemble over all their cycles."""
     grf = list(grf or [])
     if len(grf) > len(paths):
@@ -128,11 +156,14 @@ def replay(paths, pack: Pack, mm: MarkerMap, *, grf=None, engine: str = "mujoco"
     results = []
     for p, g in zip(paths, grf):
         trial = load_trial(p, mm, pack=pack, grf=g)
-        results.append(replay_trial(trial, pack, engine=engine, cycle_side=mm.cycle_side))
-    return ensemble(results, pack, engine=engine, cycle_side=mm.cycle_side)
+        results.append(replay_trial(trial, pack, engine=engine, cycle_side=mm.cycle_side, sim_mode=sim_mode))
+        if progress:
+            progress(f"{trial.name}: {len(results[-1].cycles)} cycle(s)")
+    return ensemble(results, pack, engine=engine, cycle_side=mm.cycle_side, sim_mode=sim_mode)
 
 
-def ensemble(results: list[TrialResult], pack: Pack, *, engine: str, cycle_side: str) -> ReplayResult:
+def ensemble(results: list[TrialResult], pack: Pack, *, engine: str, cycle_side: str,
+             sim_mode: str = "steady") -> ReplayResult:
     """Mean +- SD over every cycle of every trial; metrics on the mean curves where measurement exists."""
     warnings = []
     modes = {r.meas is not None for r in results}
@@ -155,7 +186,7 @@ def ensemble(results: list[TrialResult], pack: Pack, *, engine: str, cycle_side:
             warnings.append("one gait cycle: SD curves are undefined (empty)")
     all_cycles = [c for r in results for c in r.cycles]
     phases = cyc.phase_summary(all_cycles) if all_cycles else {}
-    return ReplayResult(pack=pack, engine=engine, cycle_side=cycle_side, trials=results, mean_sim=mean_sim,
+    return ReplayResult(pack=pack, engine=engine, cycle_side=cycle_side, sim_mode=sim_mode, trials=results, mean_sim=mean_sim,
                         sd_sim=sd_sim, mean_meas=mean_meas, sd_meas=sd_meas, trunk_dy=trunk_dy, metrics=metrics,
                         phases=phases, warnings=tuple(warnings))
 
@@ -247,6 +278,7 @@ def trial_summary(r: TrialResult, mass_kg: float) -> dict:
         "sim_Fp_y_mean_N": float(sim.Fp_N[:, 1].mean()),
         "mg_cos_tilt_N": float(np.mean(R[:, 1, 1])) * G_MPS2 * mass_kg,
         "sim_u_range_mm": [float(sim.u_m.min() * 1e3), float(sim.u_m.max() * 1e3)],
+        "marker_map_notes": list(tr.resolved.notes),
         "warnings": list(tr.warnings),
     }
     if r.meas is not None:
@@ -257,16 +289,21 @@ def trial_summary(r: TrialResult, mass_kg: float) -> dict:
     return out
 
 
+def _named(name: str, w: str) -> str:
+    return w if w.startswith(name) else f"{name}: {w}"
+
+
 def summary_dict(res: ReplayResult) -> dict:
     trials = [trial_summary(r, res.pack.mass_kg) for r in res.trials]
     return _clean({
-        "pack": res.pack.source, "mass_kg": res.pack.mass_kg, "engine": res.engine, "cycle_side": res.cycle_side,
+        "pack": res.pack.source, "mass_kg": res.pack.mass_kg, "engine": res.engine, "sim_mode": res.sim_mode,
+        "cycle_side": res.cycle_side,
         "mode": "compare" if res.compared else "simulate-only",
         "channels": list(CHANNELS), "cycles_total": res.n_cycles,
         "phases": res.phases, "phases_text": cyc.format_phases(res.phases) if res.phases else "",
         "trials": trials,
         "metrics": res.metrics,
-        "warnings": list(res.warnings) + [f"{Path(t['file']).name}: {w}" for t in trials for w in t["warnings"]],
+        "warnings": list(res.warnings) + [_named(Path(t["file"]).name, w) for t in trials for w in t["warnings"]],
     })
 
 
@@ -287,7 +324,7 @@ def summary_text(res: ReplayResult) -> str:
     """The one-screen summary printed by ``packmj replay``."""
     sm = summary_dict(res)
     lines = [f"packmj replay: {len(res.trials)} trial(s), pack {res.pack.mass_kg:g} kg, engine {res.engine}, "
-             f"{res.n_cycles} {res.cycle_side} gait cycle(s), {sm['mode']}"]
+             f"{res.n_cycles} {res.cycle_side} gait cycle(s), {sm['mode']}, sim cycles {res.sim_mode}"]
     for t in sm["trials"]:
         st = ", ".join(f"{s['side'][0].upper()} {s['start_s']:.2f}-{s['end_s']:.2f} s" for s in t["strides"]) or "none"
         lines.append(f"  {Path(t['file']).name}: {t['span_s'][0]:.2f}-{t['span_s'][1]:.2f} s at {t['rate_hz']:g} Hz, "

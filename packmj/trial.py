@@ -104,7 +104,6 @@ def load_trial(path: str | Path, mm: MarkerMap, *, pack: Pack | None = None, grf
     raw = read_trial(path, units=None if mm.units == "auto" else mm.units, grf=grf)
     warnings = list(raw.warnings)
     rm = resolve(mm, raw.has, str(path))
-    warnings += [f"marker map: {n}" for n in rm.notes]
     pack_labels = _pack_labels(raw, pack, warnings)
     need = rm.trunk_labels + pack_labels
     win = usable_window(raw, need, max_fill_s=mm.max_gap_s)
