@@ -193,8 +193,10 @@ def load_marker_map(path: str | Path | None) -> MarkerMap:
     return marker_map_from_dict(doc, source=str(path))
 
 
-def resolve(mm: MarkerMap, has, where: str) -> ResolvedMap:
-    """Concrete labels for a trial: ``has(label) -> bool`` tells whether the trial has a usable marker.
+def resolve(mm: MarkerMap, has, where: str, explain=None) -> ResolvedMap:
+    """Concrete labels for a trial: ``has(label) -> bool`` tells whether the trial has a usable marker;
+    ``explain(label)``, if given, raises the trial's own error for a label it lacks (computed point, ambiguous
+    duplicate, close matches).
 
     A label given in the map must exist (error naming it); a role left out takes the first fallback present.
     The landmark set is the map's, or with ``set = "auto"`` the first complete one of isb, isb without T8,
@@ -206,6 +208,8 @@ def resolve(mm: MarkerMap, has, where: str) -> ResolvedMap:
         if role in mm.labels:
             lab = mm.labels[role]
             if not has(lab):
+                if explain is not None:
+                    explain(lab)
                 raise PackmjError(f"{where}: marker {lab!r} ({role} in {mm.source}) is not in the trial")
             return lab
         for i, lab in enumerate(FALLBACKS[role]):
@@ -252,6 +256,8 @@ def resolve(mm: MarkerMap, has, where: str) -> ResolvedMap:
     if mm.pelvis is not None:
         for lab in mm.pelvis:
             if not has(lab):
+                if explain is not None:
+                    explain(lab)
                 raise PackmjError(f"{where}: pelvis marker {lab!r} (in {mm.source}) is not in the trial")
         pelvis = mm.pelvis
     else:

@@ -103,7 +103,7 @@ def load_trial(path: str | Path, mm: MarkerMap, *, pack: Pack | None = None, grf
     path = Path(path)
     raw = read_trial(path, units=None if mm.units == "auto" else mm.units, grf=grf)
     warnings = list(raw.warnings)
-    rm = resolve(mm, raw.has, str(path))
+    rm = resolve(mm, raw.has, str(path), explain=raw.marker)
     pack_labels = _pack_labels(raw, pack, warnings)
     need = rm.trunk_labels + pack_labels
     win = usable_window(raw, need, max_fill_s=mm.max_gap_s)

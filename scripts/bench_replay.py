@@ -1,0 +1,60 @@
+"""Benchmark: replay of the 15 s shared treadmill trial (TRC 60 Hz + GRF) and of a 15 s virtual-lab C3D trial.
+
+Target (issue 3): a 15 s trial replays in <= 5 s. Prints the wall time of each stage and the ratio to the target.
+Run: python scripts/bench_replay.py
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+
+import packmj as pm
+from packmj.markermap import load_marker_map
+from packmj.replay import ensemble, replay_trial, write_replay
+from packmj.synth import CoreTruth, SynthOptions, gait_source, synthesize, write_synth
+from packmj.trial import load_trial
+
+ROOT = Path(__file__).resolve().parents[1]
+W1 = ROOT.parent / "shared" / "data" / "gait" / "opensim_gait2354_subject01_walk1"
+TARGET_S = 5.0
+
+
+def bench(label, path, pack, mm, grf=None, repeats=3):
+    best = None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        trial = load_trial(path, mm, pack=pack, grf=grf)
+        t1 = time.perf_counter()
+        r = replay_trial(trial, pack)
+        t2 = time.perf_counter()
+        res = ensemble([r], pack, engine="mujoco", cycle_side=mm.cycle_side)
+        with tempfile.TemporaryDirectory() as d:
+            write_replay(res, d)
+        t3 = time.perf_counter()
+        times = (t1 - t0, t2 - t1, t3 - t2, t3 - t0)
+        best = times if best is None or times[-1] < best[-1] else best
+    load, sim, out, total = best
+    dur = trial.time_s[-1] - trial.time_s[0]
+    print(f"{label}: {dur:.1f} s of data, {len(trial.time_s)} frames, {len(r.cycles)} cycles "
+          f"({'compare' if r.meas is not None else 'simulate-only'})")
+    print(f"  load+prepare {load:.2f} s, simulate+measure+cycles {sim:.2f} s, ensemble+write {out:.2f} s; "
+          f"total {total:.2f} s (best of {repeats}); total/target = {total / TARGET_S:.2f}")
+
+
+def main():
+    pack = pm.default_pack()
+    bench("shared treadmill trial subject01_walk1_15s.trc (60 Hz)", W1 / "subject01_walk1_15s.trc", pack,
+          load_marker_map(ROOT / "examples" / "markers_opensim_gait2354.toml"),
+          grf=W1 / "subject01_walk1_grf_15s.mot")
+    with tempfile.TemporaryDirectory() as d:
+        trunk, events = gait_source(n_cycles=15, gait=None)
+        st = synthesize(trunk, events, CoreTruth(pack), SynthOptions(rate_hz=100.0, gaps=4))
+        p = write_synth(st, d)
+        bench("virtual-lab C3D, 15 s at 100 Hz, 12 markers with pack markers", p["c3d"], pm.load_pack(p["pack"]),
+              load_marker_map(p["markers"]))
+
+
+if __name__ == "__main__":
+    main()

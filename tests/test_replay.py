@@ -1,0 +1,246 @@
+"""Replay acceptance: both shared real datasets, and the virtual-lab round trip (truth -> C3D -> replay)."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import packmj as pm
+from packmj.cli import main
+from packmj.markermap import load_marker_map
+from packmj.replay import CHANNELS, cycles_frame, replay, summary_dict, timeseries_frame, write_replay
+from packmj.synth import CoreTruth, SynthOptions, gait_source, synthesize, write_synth
+
+ROOT = Path(__file__).resolve().parents[1]
+GAIT = ROOT.parent / "shared" / "data" / "gait"
+C3D = GAIT / "opensim_core_walking_c3d"
+W1 = GAIT / "opensim_gait2354_subject01_walk1"
+MAP_PIG = ROOT / "examples" / "markers_plugin_gait.toml"
+MAP_OS = ROOT / "examples" / "markers_opensim_gait2354.toml"
+
+# SOURCE.md golden values: the one full stride with the full trunk set, and its vertical peak-to-peak per marker.
+C3D_STRIDES = {
+    "walking2.c3d": {"side": "left", "start_s": 2.15, "end_s": 3.12,
+                     "p2p_mm": {"C7": 60.2, "T10": 58.9, "CLAV": 63.2, "STRN": 64.1}, "forward": "+X"},
+    "walking5.c3d": {"side": "right", "start_s": 2.35, "end_s": 3.34,
+                     "p2p_mm": {"C7": 56.8, "T10": 58.6, "CLAV": 58.9, "STRN": 59.6}, "forward": "-X"},
+    "test_walking.c3d": {"side": "right", "start_s": 1.63, "end_s": 2.61,
+                         "p2p_mm": {"C7": 58.0, "T10": 58.4, "CLAV": 65.4, "STRN": 68.8}, "forward": "-X"},
+}
+W1_P2P_MM = {"Sternum": 45.1, "R.Acromium": 54.5, "L.Acromium": 52.1, "V.Sacral": 38.2}
+W1_RIGHT_HS_S = (0.63, 1.86, 3.09)
+EXCURSION_TOL_MM = 3.0   # the issue's acceptance tolerance
+EVENT_TOL_S = 0.02       # SOURCE.md gives event times to 10 ms
+
+
+@pytest.fixture(scope="module")
+def c3d_replay():
+    return replay([C3D / n for n in C3D_STRIDES], pm.default_pack(), load_marker_map(MAP_PIG))
+
+
+@pytest.fixture(scope="module")
+def w1_replay():
+    return replay([W1 / "subject01_walk1_15s.trc"], pm.default_pack(), load_marker_map(MAP_OS),
+                  grf=[W1 / "subject01_walk1_grf_15s.mot"])
+
+
+def test_c3d_trials_strides_axes_and_excursion_match_source(c3d_replay):
+    sm = summary_dict(c3d_replay)
+    for t in sm["trials"]:
+        gold = C3D_STRIDES[Path(t["file"]).name]
+        assert t["lab"]["up"] == "+Z" and t["lab"]["forward"] == gold["forward"]
+        assert t["trunk_set"] == "isb" and t["mode"] == "simulate-only"
+        assert len(t["strides"]) == 1
+        s = t["strides"][0]
+        assert s["side"] == gold["side"]
+        assert s["start_s"] == pytest.approx(gold["start_s"], abs=EVENT_TOL_S)
+        assert s["end_s"] == pytest.approx(gold["end_s"], abs=EVENT_TOL_S)
+        for lab, v in gold["p2p_mm"].items():
+            assert s["vertical_p2p_mm"][lab] == pytest.approx(v, abs=EXCURSION_TOL_MM), lab
+    assert sm["cycles_total"] == 1  # only walking2 has a full left stride
+
+
+def test_c3d_results_are_plausible(c3d_replay):
+    """Mean F_py over the trial ~ m g cos(tilt) (the trial is not a whole number of strides: 10 %); the pack
+    slides tens of mm, not metres."""
+    for t in summary_dict(c3d_replay)["trials"]:
+        assert t["sim_Fp_y_mean_N"] == pytest.approx(t["mg_cos_tilt_N"], rel=0.1)
+        lo, hi = t["sim_u_range_mm"]
+        assert 5.0 < hi - lo < 80.0 and -100 < lo < 0
+
+
+def test_treadmill_trc_strides_and_excursion_match_source(w1_replay):
+    sm = summary_dict(w1_replay)
+    t = sm["trials"][0]
+    assert (t["lab"]["up"], t["lab"]["forward"], t["trunk_set"], t["event_source"]) == ("+Y", "+X", "shoulders", "grf")
+    strides = t["strides"]
+    right = [s for s in strides if s["side"] == "right"]
+    left = [s for s in strides if s["side"] == "left"]
+    assert (len(right), len(left)) == (11, 12)  # SOURCE.md: 11 full right strides, 12 full left
+    np.testing.assert_allclose([s["start_s"] for s in right[:3]], W1_RIGHT_HS_S, atol=EVENT_TOL_S)
+    assert np.mean([s["duration_s"] for s in strides]) == pytest.approx(1.23, abs=0.01)
+    for lab, v in W1_P2P_MM.items():
+        assert np.mean([s["vertical_p2p_mm"][lab] for s in strides]) == pytest.approx(v, abs=EXCURSION_TOL_MM), lab
+    assert sm["cycles_total"] == 12
+    # mean over whole cycles: the cycle mean of the vertical acceleration is ~0, so F_py ~ m g cos(tilt)
+    assert np.mean(w1_replay.mean_sim["Fp_y_N"]) == pytest.approx(t["mg_cos_tilt_N"], rel=0.02)
+    assert 5.0 < np.ptp(w1_replay.mean_sim["u_m"]) * 1e3 < 40.0
+
+
+def test_treadmill_phases_are_reported_caption_style(w1_replay):
+    ph = w1_replay.phases
+    assert 58 < ph["stance_pct"][1] < 66 and ph["double_support_pct"][0][0] == 0
+    text = summary_dict(w1_replay)["phases_text"]
+    assert text.startswith("stance 0–") and "double support 0–" in text
+
+
+def test_simulate_only_outputs_have_no_measured_columns(w1_replay):
+    ts, cy = timeseries_frame(w1_replay), cycles_frame(w1_replay)
+    assert not any(c.startswith("meas_") for c in ts.columns)
+    assert {"trial", "time_s", "gait_pct", "sim_u_m", "sim_Fp_y_N", "sim_Mpack_z_Nm"} <= set(ts.columns)
+    assert list(cy["gait_pct"]) == list(range(101))
+    assert {f"sim_{ch}_{s}" for ch in CHANNELS for s in ("mean", "sd")} <= set(cy.columns)
+
+
+# ------------------------------------------------------------------------------------------ virtual lab
+def _truth_pack():
+    return pm.default_pack()
+
+
+def _round_trip(tmp_path, *, noise_m, gaps, sim_mode="steady", seed=4):
+    trunk, events = gait_source(n_cycles=8)
+    st = synthesize(trunk, events, CoreTruth(_truth_pack()), SynthOptions(noise_m=noise_m, gaps=gaps, seed=seed,
+                                                                           lab_up="+Y", lab_forward="-Z"))
+    paths = write_synth(st, tmp_path)
+    res = replay([paths["c3d"]], pm.load_pack(paths["pack"]), load_marker_map(paths["markers"]), sim_mode=sim_mode)
+    truth = pd.read_csv(paths["truth"])
+    return res, truth, st
+
+
+def _rms(x):
+    return float(np.sqrt(np.mean(np.square(x))))
+
+
+def test_round_trip_noise_free_recovers_truth(tmp_path):
+    """No noise: the replay's measured and simulated pack equal the truth except for the 15 Hz filter and the
+    spline end effects (first and last 0.2 s excluded): u within 0.01 mm, F_py within 0.2 N RMS (measured
+    0.0006 mm / 0.04 N)."""
+    res, truth, _ = _round_trip(tmp_path, noise_m=0.0, gaps=0, sim_mode="continuous")
+    r = res.trials[0]
+    i = slice(20, -20)
+    assert _rms((r.meas.u_m - truth["u_m"])[i]) < 1e-5
+    assert _rms((r.meas.Fp_N[:, 1] - truth["Fp_y_N"])[i]) < 0.2
+    assert _rms((r.sim.u_m - truth["u_m"])[i]) < 1e-5
+    assert _rms((r.sim.Fp_N[:, 1] - truth["Fp_y_N"])[i]) < 0.2
+    assert res.n_cycles == 8 and r.trial.event_source == "c3d"
+    assert r.trial.lab_up == "+Y" and r.trial.lab_forward == "-Z"
+
+
+def test_round_trip_with_noise_and_gaps(tmp_path):
+    """0.5 mm marker noise, short gaps: measured u within 1 mm RMS of truth per sample; measured F_py within 12 N
+    RMS per sample (twice-differentiated noise, 100 Hz, 15 Hz cut-off) and within 4 N on the cycle-mean curve;
+    simulated u within 1 mm RMS of truth, and the simulated cycle-mean F_py within 4 N RMS of the truth's
+    (measured with this seed: 0.57 mm, 7.9 N, 3.3 N, 0.63 mm, 2.3 N)."""
+    res, truth, st = _round_trip(tmp_path, noise_m=0.5e-3, gaps=6)
+    r = res.trials[0]
+    assert np.isnan(st.markers.xyz_m).any()  # the gaps are really there
+    i = slice(20, -20)
+    assert _rms((r.meas.u_m - truth["u_m"])[i]) < 1e-3
+    assert _rms((r.meas.Fp_N[:, 1] - truth["Fp_y_N"])[i]) < 12.0
+    assert _rms((r.sim.u_m - truth["u_m"])[i]) < 1e-3
+    # truth cycle means, from the truth table on the same cycles
+    from packmj import cycles as cyc
+
+    curves = np.array([cyc.normalise(truth["time_s"].to_numpy(), truth["Fp_y_N"].to_numpy(), c) for c in r.cycles[1:]])
+    meas = np.array([cyc.normalise(r.trial.time_s, r.meas.Fp_N[:, 1], c) for c in r.cycles[1:]])
+    assert _rms(meas.mean(axis=0) - curves.mean(axis=0)) < 4.0
+    assert _rms(r.curves_sim["Fp_y_N"][1:].mean(axis=0) - curves.mean(axis=0)) < 4.0
+    assert res.metrics["u_m"]["r"] > 0.99 and res.metrics["Fp_y_N"]["nrmse"] < 0.05
+    assert any("filled by cubic spline" in w for w in r.trial.warnings)
+
+
+def test_cli_replay_writes_the_three_outputs(tmp_path, capsys):
+    trunk, events = gait_source(n_cycles=3)
+    st = synthesize(trunk, events, CoreTruth(_truth_pack()), SynthOptions())
+    p = write_synth(st, tmp_path)
+    out = tmp_path / "rep"
+    assert main(["replay", str(p["c3d"]), "--pack", str(p["pack"]), "--markers", str(p["markers"]),
+                 "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "3 left gait cycle(s), compare" in text and "Fp_y_N" in text
+    ts = pd.read_csv(out / "timeseries.csv")
+    assert {f"sim_{c}" for c in CHANNELS} <= set(ts.columns) and {f"meas_{c}" for c in CHANNELS} <= set(ts.columns)
+    cy = pd.read_csv(out / "cycles.csv")
+    assert len(cy) == 101 and "meas_Fp_y_N_mean" in cy and "sim_u_m_sd" in cy
+    sm = json.loads((out / "summary.json").read_text())
+    assert sm["cycles_total"] == 3 and set(sm["metrics"]) == set(CHANNELS)
+    assert {"rmse", "nrmse", "r", "harmonics"} <= set(sm["metrics"]["Fp_y_N"])
+    assert sm["trials"][0]["mode"] == "compare" and sm["trials"][0]["pack_markers"][0] == "PK1"
+
+
+def test_cli_synth_from_a_real_trial(tmp_path, capsys):
+    """The virtual lab on a real trunk motion: the treadmill trial's trunk, its GRF events, into C3D."""
+    out = tmp_path / "lab"
+    assert main(["synth", "--pack", str(ROOT / "models" / "default_pack.toml"), "--out", str(out),
+                 "--trunk", str(W1 / "subject01_walk1_2p5s_current.trc"), "--markers", str(MAP_OS), "--seed", "3"]) == 0
+    assert "trunk motion of" in capsys.readouterr().out
+    info = json.loads((out / "synth.json").read_text())
+    assert info["labels"][:4] == ["C7", "T8", "IJ", "PX"] and len(info["labels"]) == 12
+    assert info["rate_hz"] == 100.0 and info["events"]
+    res = replay([out / "trial.c3d"], pm.load_pack(out / "pack.toml"), load_marker_map(out / "markers.toml"))
+    assert res.trials[0].meas is not None and res.trials[0].trial.event_source == "c3d"
+
+
+@pytest.mark.parametrize("case", ["no_trial", "bad_map_key", "too_many_grf", "two_pack_markers", "no_out_parent"])
+def test_cli_replay_bad_input(tmp_path, capsys, case):
+    trunk, events = gait_source(n_cycles=2)
+    st = synthesize(trunk, events, CoreTruth(_truth_pack()), SynthOptions())
+    p = write_synth(st, tmp_path)
+    pack, mmap, trial, out = p["pack"], p["markers"], str(p["c3d"]), tmp_path / "rep"
+    args = ["replay", trial, "--pack", str(pack), "--markers", str(mmap), "--out", str(out)]
+    expect = ""
+    if case == "no_trial":
+        args[1] = str(tmp_path / "missing.c3d")
+        expect = "missing.c3d"
+    elif case == "bad_map_key":
+        mmap.write_text(mmap.read_text() + "\n[processing]\ncut_off = 6\n")
+        expect = "unknown key [processing] 'cut_off'"
+    elif case == "too_many_grf":
+        args += ["--grf", "a.mot", "--grf", "b.mot"]
+        expect = "2 GRF files for 1 trials"
+    elif case == "two_pack_markers":
+        text = pack.read_text().replace("PK3 = ", "XK3 = ").replace("PK4 = ", "XK4 = ").replace("PK5 = ", "XK5 = ")
+        text = text.replace("PK6 = ", "XK6 = ").replace("PK7 = ", "XK7 = ").replace("PK8 = ", "XK8 = ")
+        pack.write_text(text)
+        expect = "only 2 of the pack's 8 markers"
+    elif case == "no_out_parent":
+        out = tmp_path / "a" / "b"
+        args[-1] = str(out)
+        expect = "does not exist"
+    before = {f: f.read_bytes() for f in tmp_path.iterdir() if f.is_file()}
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("packmj: error:") and expect in err and "\n" not in err
+    assert not out.exists()
+    assert {f: f.read_bytes() for f in tmp_path.iterdir() if f.is_file()} == before  # inputs untouched
+
+
+def test_long_gap_in_a_real_trial_is_refused_with_its_frame_range(tmp_path, capsys):
+    """A trunk marker blanked for 0.2 s inside the analysed span: refused, naming marker and frames."""
+    from packmj.mocap import read_c3d, write_c3d
+
+    mt = read_c3d(C3D / "walking2.c3d")
+    xyz = mt.xyz_m.copy()
+    k = mt.labels.index("STRN")
+    i = np.flatnonzero((mt.time_s > 2.5) & (mt.time_s < 2.7))
+    xyz[i, k] = np.nan
+    from dataclasses import replace
+
+    bad = tmp_path / "gappy.c3d"
+    write_c3d(bad, replace(mt, xyz_m=xyz))
+    assert main(["replay", str(bad), "--pack", str(ROOT / "models" / "default_pack.toml"), "--markers", str(MAP_PIG),
+                 "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "STRN" in err and f"frames {mt.first_frame + i[0]}-{mt.first_frame + i[-1]}" in err
