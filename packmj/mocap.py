@@ -108,6 +108,8 @@ class ForcePlate:
         'left' / 'right' when the file says (GRF .mot column names), None for plates.
     name : str
         'plate 1', 'plate 2', ... (C3D) or the .mot column set ('ground_force', 'l_ground_force', ...).
+    corners_m : (4, 3) ndarray or None
+        The plate's corners, lab axes, m (C3D FORCE_PLATFORM:CORNERS); None for a GRF .mot.
     """
 
     time_s: np.ndarray
@@ -115,6 +117,7 @@ class ForcePlate:
     cop_m: np.ndarray
     side: str | None
     name: str
+    corners_m: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -432,7 +435,8 @@ def _c3d_plates(c, name: str, rate: float, n_frames: int, t0: float, xyz_m: np.n
         unloaded = ~(f_up >= COP_MIN_FORCE_N) | ~np.all(np.isfinite(cop), axis=1)
         cop[unloaded] = np.nan
         time = t0 + np.arange(m) / arate
-        plates.append(ForcePlate(time_s=time, force_N=force, cop_m=cop, side=None, name=pname))
+        plates.append(ForcePlate(time_s=time, force_N=force, cop_m=cop, side=None, name=pname,
+                                 corners_m=corners.T if corners.shape == (3, 4) else None))
     return tuple(plates)
 
 

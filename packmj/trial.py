@@ -161,6 +161,43 @@ def load_trial(path: str | Path, mm: MarkerMap, *, pack: Pack | None = None, grf
                  lab_how=how, first_frame=win.first_frame, warnings=tuple(warnings))
 
 
+#: Fraction of a plate record, lowest vertical force first, whose median is the plate's unloaded offset.
+UNLOADED_FRACTION = 0.3
+#: Margin around a plate within which the heel marker counts as on it at heel strike, m: the marker sits on
+#: the back of the calcaneus, a few cm behind the heel's contact point.
+PLATE_MARGIN_M = 0.05
+
+
+def unloaded_offset_N(f_vertical_N: np.ndarray) -> float:
+    """A plate's reading when nobody stands on it: the median of every sample within 5 N of the median of the
+    lowest 30 % (an overground plate is unloaded most of the trial; the second step removes the bias of taking
+    the lowest samples of the noise); 0 if that lowest part is not flat (a plate loaded throughout)."""
+    f = f_vertical_N[np.isfinite(f_vertical_N)]
+    low = np.sort(f)[: max(1, int(UNLOADED_FRACTION * len(f)))]
+    if np.ptp(low) >= 10.0:
+        return 0.0
+    level = np.median(low)
+    return float(np.median(f[np.abs(f - level) < 5.0]))
+
+
+def _on_plate(events, plate, R, kw, warnings):
+    """Drop heel strikes whose heel is off the plate at contact (the foot landed partly off it: the plate's
+    contact starts late); toe-offs are kept."""
+    c = plate.corners_m @ R.T
+    lo, hi = c.min(axis=0) - PLATE_MARGIN_M, c.max(axis=0) + PLATE_MARGIN_M
+    out = []
+    for e in events:
+        if e.kind == "heel_strike":
+            heel = kw["heel_left_m"] if e.side == "left" else kw["heel_right_m"]
+            h = np.array([np.interp(e.time_s, kw["marker_time_s"], heel[:, j]) for j in (0, 2)])
+            if not (lo[0] <= h[0] <= hi[0] and lo[2] <= h[1] <= hi[2]):
+                warnings.append(f"{plate.name}: {e.side} heel strike at {e.time_s:.3f} s dropped: the heel is off "
+                                "the plate (the foot landed partly off it)")
+                continue
+        out.append(e)
+    return out
+
+
 def _find_events(raw: MarkerTrial, mm: MarkerMap, rm: ResolvedMap, R: np.ndarray, feet, warnings):
     """Events from the preferred source that yields at least one full cycle; the source's name."""
     want = mm.event_source
@@ -179,8 +216,17 @@ def _find_events(raw: MarkerTrial, mm: MarkerMap, rm: ResolvedMap, R: np.ndarray
                     kw = dict(heel_left_m=fm["lh"] @ R.T, heel_right_m=fm["rh"] @ R.T, marker_time_s=ft)
                 elif p.side is None:
                     continue
-                found += ev.events_from_forces(p.time_s, p.force_N @ R.T, p.cop_m @ R.T, side=p.side,
-                                               threshold_N=mm.force_threshold_N, name=p.name, **kw)
+                F = p.force_N @ R.T
+                off = unloaded_offset_N(F[:, 1])
+                if abs(off) > 1.0:
+                    F[:, 1] -= off
+                    warnings.append(f"{p.name}: unloaded vertical force {off:.1f} N (plate not zeroed) removed "
+                                    "before thresholding")
+                got = ev.events_from_forces(p.time_s, F, p.cop_m @ R.T, side=p.side,
+                                            threshold_N=mm.force_threshold_N, name=p.name, **kw)
+                if p.corners_m is not None and kw:
+                    got = _on_plate(got, p, R, kw, warnings)
+                found += got
             hs = [e for e in found if e.kind == "heel_strike" and e.side == mm.cycle_side]
             if len(hs) >= 2 or want == "forces":
                 return sorted(found, key=lambda e: e.time_s), ("grf" if all(p.side for p in raw.plates) else "forceplate")
