@@ -24,7 +24,7 @@ import pandas as pd
 from .errors import PackmjError
 from .events import GaitEvent
 from .gait import WalkingGait, walking_trunk_motion
-from .kinematics import axis_vector, lab_to_paper
+from .kinematics import continuous_quat_wxyz, lab_to_paper
 from .markermap import DEFAULT_COM_OFFSET_M
 from .mocap import MarkerTrial, write_c3d
 from .pack import G_MPS2, Pack, pack_to_toml
@@ -132,7 +132,7 @@ def _resample(trunk: TrunkMotion, rate_hz: float) -> TrunkMotion:
     if n < 10:
         raise PackmjError(f"{trunk.source}: too short to resample at {rate_hz} Hz")
     s = trunk.evaluate_since_start(np.arange(n) / rate_hz)
-    return TrunkMotion(np.arange(n) / rate_hz, s.pos_m, s.quat_wxyz, source=trunk.source)
+    return TrunkMotion(np.arange(n) / rate_hz, s.pos_m, continuous_quat_wxyz(s.R_trunk_to_world), source=trunk.source)
 
 
 def synthesize(trunk: TrunkMotion, events: list[GaitEvent], truth: TruthModel,
@@ -219,4 +219,4 @@ def write_synth(st: SynthTrial, out_dir: str | Path, *, name: str = "trial") -> 
 
 
 __all__ = ["CoreTruth", "SynthOptions", "SynthTrial", "TruthRun", "box_corners_m", "gait_source", "synthesize",
-           "write_synth", "STANDARD_THORAX_FROM_IJ_M", "axis_vector"]
+           "write_synth", "STANDARD_THORAX_FROM_IJ_M"]
