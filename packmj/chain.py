@@ -109,7 +109,7 @@ def _accels(theta, m, A0, kw, u, v, w, wd, tissue):
 
 
 def integrate(theta, mass_kg, A0, kw, dt_s, x0, *, tissue: Tissue | tuple | None = None, t0_s=0.0,
-              where: str = "chain") -> ChainRun:
+              where: str = "chain", native: bool | None = None) -> ChainRun:
     """RK4 of B problems in lock-step.
 
     theta (B,9); mass_kg scalar or (B,); A0, kw (B, 2n+1) on the half-step grid (kw may be a scalar 0);
@@ -131,6 +131,15 @@ def integrate(theta, mass_kg, A0, kw, dt_s, x0, *, tissue: Tissue | tuple | None
     if isinstance(tissue, Tissue):
         tissue = tuple(np.full(B, v) for v in (tissue.k_N_per_m, tissue.c_Ns_per_m, tissue.mass_kg))
     x0 = np.asarray(x0, dtype=float).reshape(B, -1)
+    lib = None
+    if native is not False:
+        from .native import load_chain
+
+        lib = load_chain()
+        if lib is None and native:
+            raise PackmjError("the compiled chain integrator is not available")
+    if lib is not None:
+        return _integrate_native(lib, theta, m, A0, kw, h, x0, tissue, t0_s)
     u, v = x0[:, 0].copy(), x0[:, 1].copy()
     if tissue is not None:
         w, wd = (x0[:, 2].copy(), x0[:, 3].copy()) if x0.shape[1] == 4 else (np.zeros(B), np.zeros(B))
@@ -167,5 +176,32 @@ def integrate(theta, mass_kg, A0, kw, dt_s, x0, *, tissue: Tissue | tuple | None
             u = np.where(bad, 0.0, u)
             v = np.where(bad, 0.0, v)
     t = t0_s + h[:, None] * np.arange(n + 1)
+    if diverged.any():
+        for k in out:
+            out[k][diverged] = np.nan
     return ChainRun(t_s=t, u_m=out["u"], u_dot_mps=out["v"], u_ddot_mps2=out["udd"], w_m=out["w"],
                     w_dot_mps=out["wd"], w_ddot_mps2=out["wdd"], F_s_N=out["Fs"], diverged=diverged)
+
+
+def _integrate_native(lib, theta, m, A0, kw, h, x0, tissue, t0_s) -> ChainRun:
+    import ctypes
+
+    B, n2 = A0.shape
+    n = (n2 - 1) // 2
+    dp = ctypes.POINTER(ctypes.c_double)
+    c = lambda a: np.ascontiguousarray(a, dtype=float)  # noqa: E731
+    th, mm, F, K, hh = c(theta), c(m), c(A0), c(kw), c(h)
+    X = np.zeros((B, 4))
+    X[:, : min(4, x0.shape[1])] = x0[:, :4]
+    T = c(np.column_stack(tissue)) if tissue is not None else None
+    out = np.empty((7, B, n + 1))
+    div = np.zeros(B, dtype=np.int32)
+    ptr = lambda a: a.ctypes.data_as(dp) if a is not None else None  # noqa: E731
+    lib.packmj_chain(B, n, ptr(th), ptr(mm), ptr(F), ptr(K), ptr(hh), ptr(X), ptr(T), ptr(out),
+                     div.ctypes.data_as(ctypes.POINTER(ctypes.c_int)))
+    diverged = div.astype(bool)
+    if diverged.any():
+        out[:, diverged] = np.nan
+    t = t0_s + h[:, None] * np.arange(n + 1)
+    return ChainRun(t_s=t, u_m=out[0], u_dot_mps=out[1], u_ddot_mps2=out[2], w_m=out[3], w_dot_mps=out[4],
+                    w_ddot_mps2=out[5], F_s_N=out[6], diverged=diverged)

@@ -68,24 +68,62 @@ def _compiler() -> str | None:
     return shutil.which(cc) or shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
 
 
-def _build(src: Path, out: Path) -> None:
-    inc = Path(mujoco.__file__).parent / "include"
-    lib = _mujoco_lib()
+def _build(src: Path, out: Path, *, with_mujoco: bool = True) -> None:
     cc = _compiler()
     if cc is None:
         raise RuntimeError("no C compiler found (set CC)")
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=out.name, suffix=".tmp", dir=out.parent)
     os.close(fd)
-    cmd = [cc, "-O2", "-shared", "-fPIC", "-std=c99", f"-I{inc}", str(src), str(lib), "-lm",
-           f"-Wl,-rpath,{lib.parent}", "-o", tmp]
+    if with_mujoco:
+        inc, lib = Path(mujoco.__file__).parent / "include", _mujoco_lib()
+        cmd = [cc, "-O2", "-shared", "-fPIC", "-std=c99", f"-I{inc}", str(src), str(lib), "-lm",
+               f"-Wl,-rpath,{lib.parent}", "-o", tmp]
+    else:
+        cmd = [cc, "-O2", "-shared", "-fPIC", "-std=c99", str(src), "-lm", "-o", tmp]
     try:
         res = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
         if res.returncode != 0:
-            raise RuntimeError(f"compiling the drive failed: {res.stderr.strip().splitlines()[-1:]}")
+            raise RuntimeError(f"compiling {src.name} failed: {res.stderr.strip().splitlines()[-1:]}")
         os.replace(tmp, out)
     finally:
         Path(tmp).unlink(missing_ok=True)
+
+
+def _compiled(name: str, *, with_mujoco: bool) -> ctypes.CDLL:
+    """Build (once, cached by source and platform) and load ``_native/<name>.c``; raises where it cannot."""
+    src = Path(str(files("packmj._native") / f"{name}.c"))
+    key = hashlib.sha256(src.read_bytes() + mujoco.__version__.encode() + platform.platform().encode()
+                         + sys.version.encode()).hexdigest()[:16]
+    ext = ".dylib" if sys.platform == "darwin" else ".so"
+    out = _cache_dir() / f"packmj_{name}_{key}{ext}"
+    if not out.exists():
+        try:
+            _build(src, out, with_mujoco=with_mujoco)
+        except PermissionError:
+            out = Path(tempfile.gettempdir()) / "packmj" / out.name
+            if not out.exists():
+                _build(src, out, with_mujoco=with_mujoco)
+    return ctypes.CDLL(str(out))
+
+
+@lru_cache(maxsize=1)
+def load_chain() -> ctypes.CDLL | None:
+    """The compiled batched chain integrator (``_native/chain.c``), or None (warning): numpy fallback."""
+    if os.environ.get("PACKMJ_NATIVE", "1") == "0":
+        return None
+    try:
+        lib = _compiled("chain", with_mujoco=False)
+    except Exception as e:  # noqa: BLE001
+        warnings.warn(f"packmj: compiled chain integrator unavailable ({e}); using numpy (slower)",
+                      RuntimeWarning, stacklevel=2)
+        return None
+    if lib.packmj_chain_abi() != 1:
+        return None
+    dp, ip = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
+    lib.packmj_chain.restype = ctypes.c_int
+    lib.packmj_chain.argtypes = [ctypes.c_int, ctypes.c_int, dp, dp, dp, dp, dp, dp, dp, dp, ip]
+    return lib
 
 
 @lru_cache(maxsize=1)
@@ -93,20 +131,8 @@ def load() -> ctypes.CDLL | None:
     """The compiled drive library, or None (with a warning) where it cannot be built."""
     if os.environ.get("PACKMJ_NATIVE", "1") == "0":
         return None
-    src = Path(str(files("packmj._native") / "drive.c"))
-    key = hashlib.sha256(src.read_bytes() + mujoco.__version__.encode() + platform.platform().encode()
-                         + sys.version.encode()).hexdigest()[:16]
-    ext = ".dylib" if sys.platform == "darwin" else ".so"
-    out = _cache_dir() / f"packmj_drive_{key}{ext}"
     try:
-        if not out.exists():
-            try:
-                _build(src, out)
-            except PermissionError:
-                out = Path(tempfile.gettempdir()) / "packmj" / out.name
-                if not out.exists():
-                    _build(src, out)
-        lib = ctypes.CDLL(str(out))
+        lib = _compiled("drive", with_mujoco=True)
     except Exception as e:  # no compiler, no headers, read-only cache: fall back, loudly
         warnings.warn(f"packmj: compiled drive unavailable ({e}); using the Python callback (slower)",
                       RuntimeWarning, stacklevel=2)

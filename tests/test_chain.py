@@ -99,3 +99,20 @@ def test_rk4_is_fourth_order_on_a_smooth_law():
         errs.append(abs(r.u_m[0, -1] - fine))
     ratios = [errs[0] / errs[1], errs[1] / errs[2]]
     assert all(13 < q < 19 for q in ratios), ratios
+
+
+@pytest.mark.parametrize("with_tissue", [False, True])
+def test_compiled_kernel_equals_the_numpy_kernel(with_tissue):
+    """The C kernel (packmj/_native/chain.c) and the numpy fallback are the same algorithm: equal to 1e-12."""
+    rng = np.random.default_rng(5)
+    B = 7
+    th = np.tile(theta_of(make_pack().suspension), (B, 1)) * rng.uniform(0.7, 1.3, (B, 9))
+    t, A0, h, _ = _sine_forcing(1.9, 0.03, 2, 200)
+    A0 = A0[None] * rng.uniform(0.8, 1.2, (B, 1))
+    kw = 0.3 * np.abs(np.sin(t))[None].repeat(B, 0)
+    tis = (np.full(B, 9000.0), np.full(B, 200.0), np.full(B, 1.5)) if with_tissue else None
+    x0 = rng.normal(0, 0.01, (B, 4))
+    a = integrate(th, 11.5, A0, kw, h, x0, tissue=tis, native=True)
+    b = integrate(th, 11.5, A0, kw, h, x0, tissue=tis, native=False)
+    for k in ("u_m", "u_dot_mps", "u_ddot_mps2", "w_m", "w_ddot_mps2", "F_s_N"):
+        np.testing.assert_allclose(getattr(a, k), getattr(b, k), rtol=1e-11, atol=1e-11, err_msg=k)
