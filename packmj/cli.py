@@ -70,6 +70,36 @@ def _output_dir(path: str) -> Path:
     return p
 
 
+def _finite(name: str, v: float, lo: float, hi: float, what: str) -> float:
+    """A numeric option must be finite and in [lo, hi]."""
+    import math
+
+    if v is None:
+        return v
+    if not (math.isfinite(v) and lo <= v <= hi):
+        raise PackmjError(f"{name} {v}: expected {what}")
+    return v
+
+
+class _NewDir:
+    """Create an output folder for writing; remove it again if it was new and the writing failed."""
+
+    def __init__(self, p: Path):
+        self.p, self.created = p, not p.exists()
+
+    def __enter__(self):
+        self.p.mkdir(exist_ok=True)
+        return self.p
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is not None and self.created:
+            try:
+                self.p.rmdir()
+            except OSError:
+                pass
+        return False
+
+
 def cmd_replay(args) -> int:
     from .markermap import load_marker_map
     from .pack import load_pack
@@ -81,16 +111,15 @@ def cmd_replay(args) -> int:
     if args.cutoff is not None:
         from dataclasses import replace
 
-        if args.cutoff < 0:
-            raise PackmjError(f"--cutoff {args.cutoff}: expected a cut-off frequency >= 0 Hz (0: no filter)")
+        _finite("--cutoff", args.cutoff, 0.0, 1e4, "a cut-off frequency >= 0 Hz (0: no filter)")
         mm = replace(mm, cutoff_hz=args.cutoff)
     if args.cycle_side:
         from dataclasses import replace
 
         mm = replace(mm, cycle_side=args.cycle_side)
     res = replay(args.trials, pack, mm, grf=args.grf, engine=args.engine, sim_mode=args.sim)
-    out.mkdir(exist_ok=True)
-    paths = write_replay(res, out)
+    with _NewDir(out):
+        paths = write_replay(res, out)
     print(summary_text(res))
     print(f"wrote {', '.join(str(p) for p in paths.values())}")
     return 0
@@ -102,14 +131,18 @@ def cmd_synth(args) -> int:
     from .gait import WalkingGait
     from .markermap import load_marker_map
     from .pack import load_pack
-    from .synth import CoreTruth, SynthOptions, gait_source, synthesize, write_synth
+    from .synth import CoreTruth, SynthOptions, gait_source, steady_start, synthesize, write_synth
     from .trial import load_trial
 
     out = _output_dir(args.out)
     pack = load_pack(args.pack)
-    if args.noise_mm < 0 or args.gaps < 0 or args.rate <= 0:
-        raise PackmjError(f"--noise-mm {args.noise_mm}, --gaps {args.gaps}, --rate {args.rate}: expected noise >= 0, "
-                          "gaps >= 0, rate > 0")
+    _finite("--noise-mm", args.noise_mm, 0.0, 50.0, "a marker noise SD of 0-50 mm")
+    _finite("--rate", args.rate, 20.0, 2000.0, "a marker rate of 20-2000 Hz")
+    _finite("--speed", args.speed, 0.2, 3.0, "a walking speed of 0.2-3 m/s")
+    if not 0 <= args.gaps <= 1000:
+        raise PackmjError(f"--gaps {args.gaps}: expected 0-1000 short gaps")
+    if not args.name or "/" in args.name or "\\" in args.name or args.name.startswith("."):
+        raise PackmjError(f"--name {args.name!r}: expected a plain file name (no folder, not starting with '.')")
     from .kinematics import lab_to_paper
     from .markermap import AXES
 
@@ -120,16 +153,23 @@ def cmd_synth(args) -> int:
     if args.trunk:
         trial = load_trial(args.trunk, load_marker_map(args.markers), grf=args.grf)
         trunk, events, what = trial.trunk, list(trial.events), f"trunk motion of {args.trunk}"
+        start, x0 = steady_start(pack, trunk, events)
+        if start is None:
+            print("packmj synth: warning: no full left cycle in the source: the truth starts at the static sag "
+                  "(start-up transient in the trial)", file=sys.stderr)
+        else:
+            what += f" from its first left heel strike at {start:.2f} s (truth in steady state)"
     else:
-        if args.cycles < 1:
-            raise PackmjError(f"--cycles {args.cycles}: expected at least 1 cycle")
-        trunk, events = gait_source(replace(WalkingGait(), speed_mps=args.speed), args.cycles)
-        what = f"generated walking, {args.cycles} strides at {args.speed} m/s"
+        if not 1 <= args.cycles <= 1000:
+            raise PackmjError(f"--cycles {args.cycles}: expected 1-1000 cycles")
+        trunk, events, start = gait_source(replace(WalkingGait(), speed_mps=args.speed), args.cycles)
+        x0 = None
+        what = f"generated walking, {args.cycles} strides at {args.speed} m/s (after a warm-up)"
     opts = SynthOptions(rate_hz=args.rate, noise_m=args.noise_mm * 1e-3, gaps=args.gaps, seed=args.seed,
                         lab_up=args.lab_up, lab_forward=args.lab_forward)
-    st = synthesize(trunk, events, CoreTruth(pack), opts, name=args.name)
-    out.mkdir(exist_ok=True)
-    paths = write_synth(st, out, name=args.name)
+    st = synthesize(trunk, events, CoreTruth(pack), opts, name=args.name, record_from_s=start, x0=x0)
+    with _NewDir(out):
+        paths = write_synth(st, out, name=args.name)
     u = st.truth.response.u_m
     print(f"packmj synth: {what}; {len(st.markers.time_s)} frames at {args.rate:g} Hz, {len(st.markers.labels)} "
           f"markers, noise {args.noise_mm:g} mm, {args.gaps} gap(s), {len(st.markers.events)} events; truth u "
@@ -234,6 +274,9 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except PackmjError as e:
         print(f"packmj: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"packmj: error: {e.filename or ''}: {e.strerror or e}", file=sys.stderr)
         return 2
 
 

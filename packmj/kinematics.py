@@ -121,6 +121,15 @@ def lowpass(x: np.ndarray, rate_hz: float, cutoff_hz: float, *, order: int = 4, 
     return sosfiltfilt(sos, np.asarray(x, dtype=float), axis=0)
 
 
+def lowpass_rotation(R: np.ndarray, rate_hz: float, cutoff_hz: float, *, where: str = "") -> np.ndarray:
+    """Zero-lag low-pass of an orientation track (N,3,3): the rotation vectors relative to the mean orientation
+    are filtered (walking trunks turn a few degrees about it, far from the rotation-vector singularity)."""
+    rot = Rotation.from_matrix(R)
+    ref = rot.mean()
+    rv = (ref.inv() * rot).as_rotvec()
+    return (ref * Rotation.from_rotvec(lowpass(rv, rate_hz, cutoff_hz, where=where))).as_matrix()
+
+
 def _unit(v: np.ndarray, what: str, where: str) -> np.ndarray:
     n = np.linalg.norm(v, axis=-1, keepdims=True)
     if np.any(n < 1e-6):

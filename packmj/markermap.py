@@ -66,7 +66,7 @@ _SECTIONS = {
     "thorax": {"set", "C7", "T8", "IJ", "PX", "right_acromion", "left_acromion", "sacrum", "com_offset_m"},
     "events": {"source", "left_heel", "right_heel", "left_toe", "right_toe", "pelvis", "force_threshold_N",
                "cycle_side"},
-    "processing": {"cutoff_hz", "max_gap_s"},
+    "processing": {"cutoff_hz", "orientation_cutoff_hz", "max_gap_s"},
 }
 
 
@@ -85,6 +85,7 @@ class MarkerMap:
     force_threshold_N: float = DEFAULT_FORCE_THRESHOLD_N
     cycle_side: str = "left"
     cutoff_hz: float = DEFAULT_CUTOFF_HZ
+    orientation_cutoff_hz: float | None = None   # a second, lower low-pass of the trunk orientation (None: none)
     max_gap_s: float = DEFAULT_MAX_GAP_S
     source: str = "<default marker map>"
 
@@ -172,6 +173,9 @@ def marker_map_from_dict(doc: dict, source: str = "<marker map>") -> MarkerMap:
         kw["cycle_side"] = _str_choice(ev["cycle_side"], f"{source}: [events] cycle_side", ("left", "right"))
     if "cutoff_hz" in pr:
         kw["cutoff_hz"] = _number(pr["cutoff_hz"], f"{source}: [processing] cutoff_hz", 0.0, 1e4)
+    if "orientation_cutoff_hz" in pr:
+        kw["orientation_cutoff_hz"] = _number(pr["orientation_cutoff_hz"], f"{source}: [processing] orientation_cutoff_hz",
+                                              0.0, 1e4)
     if "max_gap_s" in pr:
         kw["max_gap_s"] = _number(pr["max_gap_s"], f"{source}: [processing] max_gap_s", -1e-12, 10.0)
     return MarkerMap(**kw)

@@ -93,6 +93,7 @@ class Pack:
     source: str = field(default="<pack>", compare=False)
     #: Pack markers: (label, (x, y, z)) in the pack frame relative to the pack CoM, m (``[pack.markers]``).
     markers_m: tuple[tuple[str, tuple[float, float, float]], ...] = ()
+    markers_declared: bool = field(default=False, compare=False)  # the file had a [pack.markers] table
 
     def __post_init__(self):
         object.__setattr__(self, "mass_kg", _floats(self.mass_kg, "[pack] mass_kg", self.source))
@@ -219,6 +220,8 @@ def validate_pack(p: Pack) -> None:
     for k, v in p.markers_m:
         if len(v) != 3 or not all(math.isfinite(x) for x in v) or max(abs(x) for x in v) > 2.0:
             bad(f"[pack.markers] {k} = {list(v)} m", "expected 3 finite coordinates within 2 m of the pack CoM")
+    if p.markers_declared and not labels:
+        bad("[pack.markers]", "is empty; list at least 3 markers (label = [x, y, z]) or leave the table out")
     if 0 < len(labels) < 3:
         bad("[pack.markers]", f"has {len(labels)} markers; a rigid fit of the pack pose needs at least 3")
     if len(labels) >= 3:
@@ -282,6 +285,7 @@ def pack_from_dict(doc: dict, source: str = "<pack>") -> Pack:
         suspension=Suspension(*(_as_triple(sp[k], f"{source}: [suspension] {k}") for k in "abc")),
         source=source,
         markers_m=markers,
+        markers_declared="markers" in pk,
     )
 
 

@@ -8,10 +8,13 @@ into gait cycles (heel strike to heel strike of the cycle side, left by default)
 agreement metrics compare the two mean curves per channel.
 
 Simulated cycle curves, ``sim_mode``:
-- ``steady`` (default, the paper's method, its section 2.4): each measured cycle, taken as periodic, is
-  simulated to its steady state (Newton shooting); no start-up transient, and a single-stride trial gives
-  the pack's response in continued walking.
-- ``continuous``: the cycles are cut from the whole-trial simulation.
+- ``steady`` (default; the paper's method, its section 2.4, simulates to a steady cyclic pack motion): the
+  first full cycle, closed into a periodic one (``TrunkMotion(periodic=True)``), is solved for its periodic
+  steady state (Newton shooting); from that state at the cycle's heel strike the measured trunk drives the
+  simulation to the end of the trial, and the cycles are cut from it. No start-up transient, no closure
+  artefact in any cycle (the closing only shapes the initial state), and a single-stride trial gives the
+  pack's response in continued walking.
+- ``continuous``: the cycles are cut from the whole-trial simulation (from the measured or static start).
 
 """
 
@@ -31,7 +34,7 @@ from .errors import PackmjError
 from .markermap import MarkerMap
 from .measured import MeasuredPack, measure_pack
 from .pack import G_MPS2, Pack
-from .response import OUTPUT_COLUMNS, SPLIT_COLUMNS, PackResponse, write_atomic
+from .response import OUTPUT_COLUMNS, SPLIT_COLUMNS, PackResponse, write_all_atomic
 from .kinematics import continuous_quat_wxyz
 from .simulate import make_engine, steady_state
 from .trial import Trial, load_trial
@@ -40,6 +43,10 @@ from .trunk import TrunkMotion
 #: Channels compared over the gait cycle (simulate-output names).
 CHANNELS = OUTPUT_COLUMNS[1:]
 SIM_MODES = ("steady", "continuous")
+#: Warning lines printed in the one-screen summary (all are in summary.json).
+MAX_WARNING_LINES = 8
+#: Cycles that start or end closer than this to the first / last sample are not used (end effects).
+EDGE_S = 0.1
 N_POINTS = 101
 
 
@@ -103,15 +110,21 @@ def _strides(trial: Trial) -> list[dict]:
     return sorted(out, key=lambda s: s["start_s"])
 
 
-def _steady_cycle(pack: Pack, trial: Trial, c, engine: str) -> tuple[np.ndarray, dict]:
-    """The periodic steady state over one measured cycle: (times, simulate-output columns)."""
-    n = max(int(round(c.duration_s * trial.rate_hz)), 50) + 1
-    t = np.linspace(c.start_s, c.end_s, n)
+def _steady_run(pack: Pack, trial: Trial, c0, engine: str) -> tuple[np.ndarray, dict, tuple]:
+    """Simulation from the periodic steady state of cycle c0 at its heel strike to the end of the trial:
+    (times, simulate-output columns, initial state)."""
+    n = max(int(round(c0.duration_s * trial.rate_hz)), 50) + 1
+    t = np.linspace(c0.start_s, c0.end_s, n)
     s = trial.trunk.evaluate(t)
     tm = TrunkMotion(t, s.pos_m, continuous_quat_wxyz(s.R_trunk_to_world), periodic=True,
-                     source=f"{trial.path} cycle {c.start_s:.3f}-{c.end_s:.3f} s")
-    ss = steady_state(pack, tm, engine=engine, method="shooting")
-    return t, ss.response.columns()
+                     source=f"{trial.path} cycle {c0.start_s:.3f}-{c0.end_s:.3f} s")
+    x0 = tuple(steady_state(pack, tm, engine=engine, method="shooting").x0)
+    dt = 1.0 / trial.rate_hz
+    tt = c0.start_s + dt * np.arange(int(np.floor((trial.time_s[-1] - c0.start_s) / dt + 1e-9)) + 1)
+    s = trial.trunk.evaluate(tt)
+    run = make_engine(pack, TrunkMotion(tt, s.pos_m, continuous_quat_wxyz(s.R_trunk_to_world),
+                                        source=f"{trial.path} from {c0.start_s:.3f} s"), engine).run(*x0)
+    return tt, run.columns(), x0
 
 
 def replay_trial(trial: Trial, pack: Pack, *, engine: str = "mujoco", cycle_side: str = "left",
@@ -125,15 +138,22 @@ def replay_trial(trial: Trial, pack: Pack, *, engine: str = "mujoco", cycle_side
     u0, v0, how = _initial_state(pack, trial, meas)
     sim = make_engine(pack, trial.trunk, engine).run(u0, v0)
     sim.info["initial_state"] = how
-    cycles, rejected = cyc.find_cycles(trial.events, side=cycle_side, t_start_s=trial.time_s[0],
-                                       t_end_s=trial.time_s[-1], return_rejected=True)
+    cycles, rejected = cyc.find_cycles(trial.events, side=cycle_side, t_start_s=trial.time_s[0] - 1e-6,
+                                       t_end_s=trial.time_s[-1] + 1e-6, return_rejected=True)
+    near = [c for c in cycles if c.start_s < trial.time_s[0] + EDGE_S or c.end_s > trial.time_s[-1] - EDGE_S]
+    cycles = [c for c in cycles if c not in near]
+    rejected = list(rejected) + [cyc.RejectedCycle(c, f"within {EDGE_S:g} s of the trial's start or end (filter and "
+                                                       "spline end effects)") for c in near]
     sim_cols = sim.columns()
     meas_cols = meas.columns() if meas is not None else {}
     t = trial.time_s
     y_com = trial.trunk.samples.pos_m[:, 1]
     cs, cm, dy = {ch: [] for ch in CHANNELS}, {ch: [] for ch in CHANNELS} if meas is not None else {}, []
+    ts, cols = t, sim_cols
+    if sim_mode == "steady" and cycles:
+        ts, cols, x0 = _steady_run(pack, trial, cycles[0], engine)
+        sim.info["cycle_curves"] = f"from the steady state of the first cycle (u {x0[0] * 1e3:.2f} mm, u_dot {x0[1]:.4f} m/s)"
     for c in cycles:
-        ts, cols = _steady_cycle(pack, trial, c, engine) if sim_mode == "steady" else (t, sim_cols)
         for ch in CHANNELS:
             cs[ch].append(cyc.normalise(ts, cols[ch], c, N_POINTS))
             if meas is not None:
@@ -149,12 +169,21 @@ def replay_trial(trial: Trial, pack: Pack, *, engine: str = "mujoco", cycle_side
 def replay(paths, pack: Pack, mm: MarkerMap, *, grf=None, engine: str = "mujoco", sim_mode: str = "steady",
            progress=None) -> ReplayResult:
     """Load, simulate, measure and compare every trial; ensemble over all their cycles."""
+    paths = [Path(p) for p in paths]
+    seen = {}
+    for p in paths:
+        key = p.resolve()
+        if key in seen:
+            raise PackmjError(f"{p}: given twice (as {seen[key]} too); each trial counts once in the ensemble")
+        seen[key] = p
     grf = list(grf or [])
-    if len(grf) > len(paths):
-        raise PackmjError(f"{len(grf)} GRF files for {len(paths)} trials; give at most one --grf per trial, in order")
-    grf += [None] * (len(paths) - len(grf))
+    trc = [p for p in paths if p.suffix.lower() == ".trc"]
+    if len(grf) > len(trc):
+        raise PackmjError(f"{len(grf)} GRF files for {len(trc)} TRC trials; give at most one --grf per TRC trial, "
+                          "in the order of the TRC trials (C3D trials carry their own plates)")
+    grf_of = dict(zip(trc, grf))
     results = []
-    for p, g in zip(paths, grf):
+    for p, g in ((p, grf_of.get(p)) for p in paths):
         trial = load_trial(p, mm, pack=pack, grf=g)
         results.append(replay_trial(trial, pack, engine=engine, cycle_side=mm.cycle_side, sim_mode=sim_mode))
         if progress:
@@ -172,8 +201,11 @@ def ensemble(results: list[TrialResult], pack: Pack, *, engine: str, cycle_side:
     n_cycles = sum(len(r.cycles) for r in results)
     mean_sim, sd_sim, mean_meas, sd_meas, metrics, trunk_dy = {}, {}, {}, {}, {}, ()
     if n_cycles == 0:
+        other = "right" if cycle_side == "left" else "left"
+        n_other = sum(1 for r in results for s in r.strides if s["side"] == other)
+        hint = f"; {n_other} full {other} stride(s) exist: try --cycle-side {other}" if n_other else ""
         warnings.append(f"no full {cycle_side} gait cycle (heel strike to heel strike) in any trial: "
-                        "no gait-normalised curves")
+                        f"no gait-normalised curves{hint}")
     else:
         for ch in CHANNELS:
             mean_sim[ch], sd_sim[ch] = cyc.ensemble(np.concatenate([r.curves_sim[ch] for r in results]))
@@ -196,9 +228,10 @@ def timeseries_frame(res: ReplayResult) -> pd.DataFrame:
     """Per-sample table of every trial: trial, time_s, cycle, gait_pct, trunk CoM, sim_* and meas_* channels."""
     frames = []
     any_meas = any(r.meas is not None for r in res.trials)
+    names = [r.trial.name for r in res.trials]
     for r in res.trials:
         t = r.trial.time_s
-        d = {"trial": r.trial.name, "time_s": t}
+        d = {"trial": r.trial.name if names.count(r.trial.name) == 1 else str(r.trial.path), "time_s": t}
         cyc_i = np.full(len(t), np.nan)
         pct = np.full(len(t), np.nan)
         for k, c in enumerate(r.cycles):
@@ -258,6 +291,12 @@ def _clean(o):
 def trial_summary(r: TrialResult, mass_kg: float) -> dict:
     tr, sim = r.trial, r.sim
     R = tr.trunk.samples.R_trunk_to_world
+    t = tr.time_s
+    i = np.zeros(len(t), dtype=bool)
+    for c in r.cycles:
+        i |= (t >= c.start_s) & (t < c.end_s)
+    if not i.any():
+        i[:] = True
     tilt = np.degrees(np.arccos(np.clip(R[:, 1, 1], -1.0, 1.0)))
     out = {
         "file": str(tr.path), "mode": "compare" if r.meas is not None else "simulate-only",
@@ -274,16 +313,17 @@ def trial_summary(r: TrialResult, mass_kg: float) -> dict:
         "rejected_cycles": [{"start_s": c.start_s, "end_s": c.end_s, "reason": rc.reason}
                             for rc in r.rejected for c in [rc.cycle]],
         "initial_state": sim.info.get("initial_state"),
-        "mean_trunk_tilt_deg": float(tilt.mean()),
-        "sim_Fp_y_mean_N": float(sim.Fp_N[:, 1].mean()),
-        "mg_cos_tilt_N": float(np.mean(R[:, 1, 1])) * G_MPS2 * mass_kg,
-        "sim_u_range_mm": [float(sim.u_m.min() * 1e3), float(sim.u_m.max() * 1e3)],
+        "stats_over": "whole cycles" if r.cycles else "the whole trial (no cycle)",
+        "mean_trunk_tilt_deg": float(tilt[i].mean()),
+        "sim_Fp_y_mean_N": float(sim.Fp_N[i, 1].mean()),
+        "mg_cos_tilt_N": float(np.mean(R[i, 1, 1])) * G_MPS2 * mass_kg,
+        "sim_u_range_mm": [float(sim.u_m[i].min() * 1e3), float(sim.u_m[i].max() * 1e3)],
         "marker_map_notes": list(tr.resolved.notes),
         "warnings": list(tr.warnings),
     }
     if r.meas is not None:
-        out["meas_u_range_mm"] = [float(r.meas.u_m.min() * 1e3), float(r.meas.u_m.max() * 1e3)]
-        out["meas_Fp_y_mean_N"] = float(r.meas.Fp_N[:, 1].mean())
+        out["meas_u_range_mm"] = [float(r.meas.u_m[i].min() * 1e3), float(r.meas.u_m[i].max() * 1e3)]
+        out["meas_Fp_y_mean_N"] = float(r.meas.Fp_N[i, 1].mean())
         out["pack_fit_rms_mm"] = float(np.sqrt(np.mean(r.meas.fit_rms_m ** 2)) * 1e3)
         out["pack_tilt_max_deg"] = float(np.degrees(r.meas.tilt_rad.max()))
     return out
@@ -314,9 +354,11 @@ def write_replay(res: ReplayResult, out_dir: str | Path) -> dict[str, Path]:
         raise PackmjError(f"{out}: output folder does not exist")
     ts, cy, sm = timeseries_frame(res), cycles_frame(res), summary_dict(res)
     paths = {"timeseries": out / "timeseries.csv", "cycles": out / "cycles.csv", "summary": out / "summary.json"}
-    write_atomic(paths["timeseries"], lambda tmp: ts.to_csv(tmp, index=False, float_format="%.10g"))
-    write_atomic(paths["cycles"], lambda tmp: cy.to_csv(tmp, index=False, float_format="%.10g"))
-    write_atomic(paths["summary"], lambda tmp: Path(tmp).write_text(json.dumps(sm, indent=1), encoding="utf-8"))
+    write_all_atomic({
+        paths["timeseries"]: lambda tmp: ts.to_csv(tmp, index=False, float_format="%.10g"),
+        paths["cycles"]: lambda tmp: cy.to_csv(tmp, index=False, float_format="%.10g"),
+        paths["summary"]: lambda tmp: Path(tmp).write_text(json.dumps(sm, indent=1), encoding="utf-8"),
+    })
     return paths
 
 
@@ -326,7 +368,11 @@ def summary_text(res: ReplayResult) -> str:
     lines = [f"packmj replay: {len(res.trials)} trial(s), pack {res.pack.mass_kg:g} kg, engine {res.engine}, "
              f"{res.n_cycles} {res.cycle_side} gait cycle(s), {sm['mode']}, sim cycles {res.sim_mode}"]
     for t in sm["trials"]:
-        st = ", ".join(f"{s['side'][0].upper()} {s['start_s']:.2f}-{s['end_s']:.2f} s" for s in t["strides"]) or "none"
+        strides = t["strides"]
+        st = ", ".join(f"{s['side'][0].upper()} {s['start_s']:.2f}-{s['end_s']:.2f} s" for s in strides[:4]) or "none"
+        if len(strides) > 4:
+            nl = sum(s["side"] == "left" for s in strides)
+            st = f"{nl} left + {len(strides) - nl} right ({st}, ...)"
         lines.append(f"  {Path(t['file']).name}: {t['span_s'][0]:.2f}-{t['span_s'][1]:.2f} s at {t['rate_hz']:g} Hz, "
                      f"lab up {t['lab']['up']} forward {t['lab']['forward']}, trunk {t['trunk_set']}, "
                      f"events {t['event_source']}, {len(t['cycles'])} cycle(s); strides {st}")
@@ -346,6 +392,8 @@ def summary_text(res: ReplayResult) -> str:
         for ch in ("u_m", "Fp_y_N"):
             a = res.mean_sim[ch]
             lines.append(f"  sim {ch} over the cycle: {a.min():.4g} .. {a.max():.4g} (mean {a.mean():.4g})")
-    for w in sm["warnings"]:
+    for w in sm["warnings"][:MAX_WARNING_LINES]:
         lines.append(f"  warning: {w}")
+    if len(sm["warnings"]) > MAX_WARNING_LINES:
+        lines.append(f"  ... {len(sm['warnings']) - MAX_WARNING_LINES} more warnings in summary.json")
     return "\n".join(lines)

@@ -75,19 +75,42 @@ def check_finite(resp_arrays: dict[str, np.ndarray], where: str) -> None:
             raise PackmjError(f"{where}: {k} is not finite at sample {int(np.argmax(bad_rows))}: the solution diverged")
 
 
+def _umask_mode() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 def write_atomic(path: str | Path, write) -> None:
     """Call ``write(tmp_path)`` then rename onto ``path``: readers never see a partial file."""
-    path = Path(path)
-    if path.parent and not path.parent.exists():
-        raise PackmjError(f"{path}: output folder {path.parent} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
+    write_all_atomic({path: write})
+
+
+def write_all_atomic(writers: dict) -> None:
+    """Write several files all-or-nothing: each ``writers[path](tmp_path)`` writes a temporary file beside its
+    target; only when every one succeeded are they renamed onto the targets (created with the umask's mode).
+    Any failure removes the temporaries and leaves the targets as they were."""
+    tmps = []
     try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        for path, write in writers.items():
+            path = Path(path)
+            if path.parent and not path.parent.exists():
+                raise PackmjError(f"{path}: output folder {path.parent} does not exist")
+            if path.is_dir():
+                raise PackmjError(f"{path}: is a folder; expected a file name to write")
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+            os.close(fd)
+            tmps.append((tmp, path))
+            write(tmp)
+            os.chmod(tmp, _umask_mode())
+        for tmp, path in tmps:
+            os.replace(tmp, path)
+        tmps = []
+    except OSError as e:
+        raise PackmjError(f"{e.filename or 'output'}: cannot write ({e.strerror})") from None
+    finally:
+        for tmp, _ in tmps:
+            Path(tmp).unlink(missing_ok=True)
 
 
 def write_response_csv(resp: PackResponse, path: str | Path) -> None:

@@ -14,6 +14,7 @@ the paper's model (packmj's engine); models with extra effects plug in the same 
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Protocol
@@ -28,7 +29,7 @@ from .kinematics import continuous_quat_wxyz, lab_to_paper
 from .markermap import DEFAULT_COM_OFFSET_M
 from .mocap import MarkerTrial, write_c3d
 from .pack import G_MPS2, Pack, pack_to_toml
-from .response import PackResponse, write_atomic
+from .response import PackResponse, write_all_atomic
 from .simulate import make_engine
 from .trunk import TrunkMotion
 
@@ -56,20 +57,22 @@ class TruthRun:
 class TruthModel(Protocol):
     pack: Pack
 
-    def run(self, trunk: TrunkMotion) -> TruthRun: ...
+    def run(self, trunk: TrunkMotion, x0=None) -> TruthRun: ...
 
 
 @dataclass(frozen=True)
 class CoreTruth:
-    """The paper's model as truth: the pack slides along y_t, starting at its static sag at the first sample."""
+    """The paper's model as truth: the pack slides along y_t, from x0 = (u, u_dot) or its static sag."""
 
     pack: Pack
     engine: str = "mujoco"
 
-    def run(self, trunk: TrunkMotion) -> TruthRun:
+    def run(self, trunk: TrunkMotion, x0=None) -> TruthRun:
         s = trunk.samples
-        g_y = float(s.R_trunk_to_world[0][:, 1] @ np.array([0.0, -G_MPS2, 0.0]))
-        resp = make_engine(self.pack, trunk, self.engine).run(self.pack.static_sag_m(g_y), 0.0)
+        if x0 is None:
+            g_y = float(s.R_trunk_to_world[0][:, 1] @ np.array([0.0, -G_MPS2, 0.0]))
+            x0 = (self.pack.static_sag_m(g_y), 0.0)
+        resp = make_engine(self.pack, trunk, self.engine).run(*x0)
         r = self.pack.d_m[None, :] + resp.u_m[:, None] * np.array([0.0, 1.0, 0.0])
         pos = s.pos_m + np.einsum("nij,nj->ni", s.R_trunk_to_world, r)
         return TruthRun(response=resp, pack_pos_m=pos, R_pack_to_world=s.R_trunk_to_world)
@@ -111,36 +114,64 @@ class SynthTrial:
     time_offset_s: float       # source time of the synthetic trial's t = 0
 
 
-def gait_source(gait: WalkingGait | None = None, n_cycles: int = 10) -> tuple[TrunkMotion, list[GaitEvent]]:
-    """The walking generator as a trunk source, with its events (t = 0 at left heel strike; the generator's
-    double support is 10 % of the stride: right toe-off 10 %, right heel strike 50 %, left toe-off 60 %)."""
+#: Generated sources: strides simulated before the recording starts (the truth's start-up transient decays),
+#: and where in the stride the recording starts (a real trial rarely starts exactly at a heel strike).
+WARMUP_STRIDES = 2.25
+TAIL_STRIDES = 1.75
+
+
+def gait_source(gait: WalkingGait | None = None, n_cycles: int = 10) -> tuple[TrunkMotion, list[GaitEvent], float]:
+    """The walking generator as a trunk source with its events, and the time the recording should start.
+
+    The source holds WARMUP_STRIDES strides before and TAIL_STRIDES after the recorded ``n_cycles`` full
+    cycles (t = 0 at a left heel strike; the generator's double support is 10 % of the stride: right
+    toe-off 10 %, right heel strike 50 %, left toe-off 60 %).
+    """
     gait = gait or WalkingGait()
-    trunk = walking_trunk_motion(gait, n_cycles=n_cycles, sample_rate_hz=200.0)
     T = 2.0 / gait.step_frequency_hz
+    total = n_cycles + int(math.ceil(WARMUP_STRIDES + TAIL_STRIDES))
+    trunk = walking_trunk_motion(gait, n_cycles=total, sample_rate_hz=200.0)
     evs = []
-    for k in range(n_cycles + 1):
+    for k in range(total + 1):
         for frac, side, kind in ((0.0, "left", "heel_strike"), (0.1, "right", "toe_off"),
                                  (0.5, "right", "heel_strike"), (0.6, "left", "toe_off")):
             t = (k + frac) * T
             if t <= trunk.t_end_s + 1e-9:
                 evs.append(GaitEvent(t, side, kind, "generator"))
-    return trunk, evs
+    return trunk, evs, WARMUP_STRIDES * T
 
 
-def _resample(trunk: TrunkMotion, rate_hz: float) -> TrunkMotion:
-    n = int(np.floor((trunk.t_end_s - trunk.t0_s) * rate_hz + 1e-9)) + 1
-    if n < 10:
-        raise PackmjError(f"{trunk.source}: too short to resample at {rate_hz} Hz")
-    s = trunk.evaluate_since_start(np.arange(n) / rate_hz)
+def _resample(trunk: TrunkMotion, rate_hz: float, start_s: float | None = None) -> TrunkMotion:
+    off = 0.0 if start_s is None else float(start_s) - trunk.t0_s
+    n = int(np.floor((trunk.t_end_s - trunk.t0_s - off) * rate_hz + 1e-9)) + 1
+    if n < 10 or off < -1e-9:
+        raise PackmjError(f"{trunk.source}: too short to resample at {rate_hz} Hz from {start_s} s")
+    s = trunk.evaluate_since_start(off + np.arange(n) / rate_hz)
     return TrunkMotion(np.arange(n) / rate_hz, s.pos_m, continuous_quat_wxyz(s.R_trunk_to_world), source=trunk.source)
 
 
 def synthesize(trunk: TrunkMotion, events: list[GaitEvent], truth: TruthModel,
-               opts: SynthOptions = SynthOptions(), *, name: str = "synth") -> SynthTrial:
-    """A measured trial from trunk motion + truth model (see module docstring). Time starts at 0."""
-    t_off = trunk.t0_s
-    tr = _resample(trunk, opts.rate_hz)
-    run = truth.run(tr)
+               opts: SynthOptions = SynthOptions(), *, name: str = "synth", record_from_s: float | None = None,
+               x0=None) -> SynthTrial:
+    """A measured trial from trunk motion + truth model (see module docstring). Time starts at 0.
+
+    The truth runs over the whole source from x0 (default: its static sag); the recording starts at source
+    time ``record_from_s`` (default: the source's start), so a warm-up before it hides the start-up transient.
+    """
+    if x0 is not None and record_from_s is not None:  # the truth's state is known at the recording start
+        tr = _resample(trunk, opts.rate_hz, record_from_s)
+        run = truth.run(tr, x0)
+        t_off = float(record_from_s)
+    else:  # warm up from the static sag, record from record_from_s (a sample time)
+        tr = _resample(trunk, opts.rate_hz)
+        run = truth.run(tr, x0)
+        i0 = 0 if record_from_s is None else int(round((record_from_s - trunk.t0_s) * opts.rate_hz))
+        if not 0 <= i0 < tr.n - 10:
+            raise PackmjError(f"synth: recording start {record_from_s} s is outside the source motion")
+        if i0:
+            run = _slice_run(run, i0)
+            tr = TrunkMotion(np.arange(tr.n - i0) / opts.rate_hz, tr.pos_m[i0:], tr.quat_wxyz[i0:], source=tr.source)
+        t_off = trunk.t0_s + i0 / opts.rate_hz
     s = tr.samples
     pack = truth.pack
     if not pack.markers_m:
@@ -170,6 +201,35 @@ def synthesize(trunk: TrunkMotion, events: list[GaitEvent], truth: TruthModel,
                      xyz_m=xyz_lab, units="m", events=evs)
     mmap = marker_map_toml(opts)
     return SynthTrial(markers=mt, truth=run, pack=pack, marker_map_toml=mmap, time_offset_s=t_off)
+
+
+def _slice_run(run: TruthRun, i0: int) -> TruthRun:
+    """The truth from sample i0 on (time kept on the source axis, rebased by the caller)."""
+    from dataclasses import fields
+
+    r = run.response
+    cols = {f.name: (getattr(r, f.name)[i0:] if isinstance(getattr(r, f.name), np.ndarray) else getattr(r, f.name))
+            for f in fields(r)}
+    return TruthRun(response=type(r)(**cols), pack_pos_m=run.pack_pos_m[i0:], R_pack_to_world=run.R_pack_to_world[i0:])
+
+
+def steady_start(pack: Pack, trunk: TrunkMotion, events: list[GaitEvent], *, engine: str = "mujoco"):
+    """(record_from_s, x0): the first full left cycle of a real source and the periodic steady state at its start
+    (a real trial cannot be warmed up: the truth starts in the steady state of its first stride)."""
+    from .cycles import find_cycles
+    from .kinematics import continuous_quat_wxyz
+    from .simulate import steady_state
+
+    cyc = find_cycles(events, side="left", t_start_s=trunk.t0_s, t_end_s=trunk.t_end_s)
+    if not cyc:
+        return None, None
+    c = cyc[0]
+    n = max(int(round(c.duration_s * 200.0)), 50) + 1
+    t = np.linspace(c.start_s, c.end_s, n)
+    s = trunk.evaluate(t)
+    ss = steady_state(pack, TrunkMotion(t, s.pos_m, continuous_quat_wxyz(s.R_trunk_to_world), periodic=True),
+                      engine=engine)
+    return c.start_s, tuple(ss.x0)
 
 
 def marker_map_toml(opts: SynthOptions) -> str:
@@ -206,15 +266,17 @@ def write_synth(st: SynthTrial, out_dir: str | Path, *, name: str = "trial") -> 
     paths = {"c3d": out / f"{name}.c3d", "markers": out / "markers.toml", "pack": out / "pack.toml",
              "truth": out / "truth.csv", "info": out / "synth.json"}
     header = ("virtual-lab truth pack (packmj synth): pack markers in [pack.markers], pack frame, rel. pack CoM")
-    write_c3d(paths["c3d"], st.markers)
-    write_atomic(paths["markers"], lambda tmp: Path(tmp).write_text(st.marker_map_toml, encoding="utf-8"))
-    write_atomic(paths["pack"], lambda tmp: Path(tmp).write_text(pack_to_toml(st.pack, header), encoding="utf-8"))
     df = truth_frame(st)
-    write_atomic(paths["truth"], lambda tmp: df.to_csv(tmp, index=False, float_format="%.17g"))
     info = {"rate_hz": st.markers.rate_hz, "frames": int(len(st.markers.time_s)), "labels": list(st.markers.labels),
             "events": [e.__dict__ for e in st.markers.events], "source_time_offset_s": st.time_offset_s,
             "missing_samples": int(np.isnan(st.markers.xyz_m[..., 0]).sum())}
-    write_atomic(paths["info"], lambda tmp: Path(tmp).write_text(json.dumps(info, indent=1), encoding="utf-8"))
+    write_all_atomic({
+        paths["c3d"]: lambda tmp: write_c3d(tmp, st.markers),
+        paths["markers"]: lambda tmp: Path(tmp).write_text(st.marker_map_toml, encoding="utf-8"),
+        paths["pack"]: lambda tmp: Path(tmp).write_text(pack_to_toml(st.pack, header), encoding="utf-8"),
+        paths["truth"]: lambda tmp: df.to_csv(tmp, index=False, float_format="%.17g"),
+        paths["info"]: lambda tmp: Path(tmp).write_text(json.dumps(info, indent=1), encoding="utf-8"),
+    })
     return paths
 
 

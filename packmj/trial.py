@@ -15,7 +15,7 @@ import numpy as np
 
 from . import events as ev
 from .errors import PackmjError
-from .kinematics import body_motion, detect_lab_axes, lab_to_paper, lowpass, thorax_frame
+from .kinematics import body_motion, detect_lab_axes, lab_to_paper, lowpass, lowpass_rotation, thorax_frame
 from .markermap import MarkerMap, ResolvedMap, resolve
 from .mocap import MarkerTrial, read_trial, usable_window
 from .pack import Pack
@@ -105,8 +105,9 @@ def load_trial(path: str | Path, mm: MarkerMap, *, pack: Pack | None = None, grf
     warnings = list(raw.warnings)
     rm = resolve(mm, raw.has, str(path), explain=raw.marker)
     pack_labels = _pack_labels(raw, pack, warnings)
-    need = rm.trunk_labels + pack_labels
-    win = usable_window(raw, need, max_fill_s=mm.max_gap_s)
+    if grf is not None and path.suffix.lower() == ".c3d":
+        raise PackmjError(f"{path}: --grf is for TRC trials; a C3D carries its own force plates")
+    win = usable_window(raw, rm.trunk_labels, max_fill_s=mm.max_gap_s)
     warnings += [w for w in win.warnings if w not in warnings]
     t = win.time_s
     # Exact uniform time axis (the file's rate), as the engines step on it.
@@ -142,17 +143,36 @@ def load_trial(path: str | Path, mm: MarkerMap, *, pack: Pack | None = None, grf
         bottom = top
     up, fwd, how = detect_lab_axes(time_s=t, top_m=top, bottom_m=bottom, travel_m=top, front_m=front, back_m=back,
                                    up=mm.up, forward=mm.forward, where=str(path))
+    if mm.up != "auto":  # a map's axis is checked against the markers where they can tell
+        try:
+            seen, _, _ = detect_lab_axes(time_s=t, top_m=top, bottom_m=bottom, travel_m=top, front_m=None,
+                                         back_m=None, forward=fwd if fwd[1] != mm.up[1] else "+X", where=str(path))
+        except PackmjError:
+            seen = None
+        if seen is not None and seen != mm.up:
+            raise PackmjError(f"{path}: the marker map says [lab] up = {mm.up!r} but the trunk sits above the feet "
+                              f"along {seen}; fix [lab] up")
     R = lab_to_paper(up, fwd)
 
     def to_paper(x):
         return x @ R.T
 
-    labels = tuple(dict.fromkeys(rm.trunk_labels + pack_labels))
     where = str(path)
-    markers = {k: lowpass(to_paper(win.marker(k)), win.rate_hz, mm.cutoff_hz, where=where) for k in labels}
+    markers = {k: lowpass(to_paper(win.marker(k)), win.rate_hz, mm.cutoff_hz, where=where) for k in rm.trunk_labels}
     lm = {role: markers[lab] for role, lab in rm.trunk.items()}
     R_trunk = thorax_frame(rm.trunk_set, lm, where=where)
+    if mm.orientation_cutoff_hz is not None and mm.orientation_cutoff_hz < mm.cutoff_hz:
+        R_trunk = lowpass_rotation(R_trunk, win.rate_hz, mm.orientation_cutoff_hz, where=where)
+    tilt = np.degrees(np.arccos(np.clip(np.mean(R_trunk[:, 1, 1]), -1, 1)))
+    if tilt > 45.0:
+        raise PackmjError(f"{path}: the trunk leans {tilt:.0f} deg from vertical on average: check [lab] up / "
+                          "forward and the thorax labels in the marker map")
     trunk = body_motion(t, lm["IJ"], R_trunk, mm.com_offset_m, source=f"{path} trunk")
+    if pack_labels:
+        i0 = win.first_frame - raw.first_frame
+        pk = _pack_tracks(raw, pack, pack_labels, slice(i0, i0 + len(t)), mm, R, warnings)
+        pack_labels = tuple(pk)
+        markers.update(pk)
 
     # Gait events.
     events, source = _find_events(raw, mm, rm, R, feet, warnings)
@@ -198,6 +218,72 @@ def _on_plate(events, plate, R, kw, warnings):
     return out
 
 
+def _fill_short(x: np.ndarray, max_frames: int) -> np.ndarray:
+    """Fill NaN runs of at most max_frames inside x (N,3) by a cubic spline through the valid samples."""
+    from scipy.interpolate import CubicSpline
+
+    ok = np.isfinite(x).all(axis=1)
+    if ok.all() or ok.sum() < 4:
+        return x
+    d = np.diff(np.concatenate([[1], ok.astype(int), [1]]))
+    starts, ends = np.flatnonzero(d == -1), np.flatnonzero(d == 1)
+    idx = np.arange(len(x))
+    sp = CubicSpline(idx[ok], x[ok])
+    y = x.copy()
+    for a, b in zip(starts, ends):
+        if a > 0 and b < len(x) and b - a <= max_frames:
+            y[a:b] = sp(idx[a:b])
+    return y
+
+
+def _pack_tracks(raw: MarkerTrial, pack: Pack, labels, rows: slice, mm: MarkerMap, R: np.ndarray, warnings):
+    """Filtered pack marker positions (paper frame) over the trunk's span, NaN where a marker is not seen.
+
+    Short gaps are filled; a marker missing for longer is left out in those frames (the rigid fit uses the
+    others: >= 3, not collinear, in every frame). Each visible stretch is filtered on its own; stretches too
+    short to filter are dropped."""
+    max_frames = int(round(mm.max_gap_s * raw.rate_hz))
+    min_len = max(int(0.3 * raw.rate_hz), 16)
+    out = {}
+    for lab in labels:
+        x0 = raw.marker(lab)[rows] @ R.T
+        x = _fill_short(x0, max_frames)
+        ok = np.isfinite(x).all(axis=1)
+        filled = int(ok.sum() - np.isfinite(x0).all(axis=1).sum())
+        if filled:
+            warnings.append(f"pack marker {lab}: {filled} frame(s) of short gaps filled by cubic spline")
+        y = np.full_like(x, np.nan)
+        d = np.diff(np.concatenate([[0], ok.astype(int), [0]]))
+        for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)):
+            if b - a >= min_len:
+                y[a:b] = lowpass(x[a:b], raw.rate_hz, mm.cutoff_hz, where=str(raw.path)) if mm.cutoff_hz > 0 else x[a:b]
+        if np.isfinite(y).all(axis=1).any():
+            out[lab] = y
+            missing = int((~np.isfinite(y).all(axis=1)).sum())
+            if missing:
+                warnings.append(f"pack marker {lab}: not seen in {missing} frame(s); the pose there uses the others")
+        else:
+            warnings.append(f"pack marker {lab}: not seen in the analysed span; left out")
+    if len(out) < 3:
+        raise PackmjError(f"{raw.path}: only {len(out)} pack marker(s) are seen in the analysed span; the pack pose "
+                          "needs at least 3")
+    local = dict(pack.markers_m)
+    vis = np.stack([np.isfinite(v).all(axis=1) for v in out.values()], axis=1)
+    labs = list(out)
+    few = vis.sum(axis=1) < 3
+    if few.any():
+        i = np.flatnonzero(few)
+        raise PackmjError(f"{raw.path}: fewer than 3 pack markers are seen in frames {raw.first_frame + rows.start + i[0]}"
+                          f"-{raw.first_frame + rows.start + i[-1]} ({len(i)} frames); the pack pose needs 3")
+    for pattern in np.unique(vis, axis=0):
+        X = np.array([local[labs[j]] for j in np.flatnonzero(pattern)])
+        if np.linalg.svd(X - X.mean(axis=0), compute_uv=False)[1] < 1e-3:
+            raise PackmjError(f"{raw.path}: in some frames only collinear pack markers "
+                              f"({', '.join(labs[j] for j in np.flatnonzero(pattern))}) are seen; the pack "
+                              "orientation is undetermined there")
+    return out
+
+
 def _find_events(raw: MarkerTrial, mm: MarkerMap, rm: ResolvedMap, R: np.ndarray, feet, warnings):
     """Events from the preferred source that yields at least one full cycle; the source's name."""
     want = mm.event_source
@@ -205,6 +291,8 @@ def _find_events(raw: MarkerTrial, mm: MarkerMap, rm: ResolvedMap, R: np.ndarray
     if want in ("auto", "c3d"):
         if raw.events:
             return list(raw.events), "c3d"
+        if want == "c3d":
+            raise PackmjError(f"{raw.path}: [events] source = \"c3d\" but the file has no events in its EVENT group")
         tried.append("no C3D EVENT group")
     if want in ("auto", "forces"):
         if raw.plates:
@@ -228,10 +316,16 @@ def _find_events(raw: MarkerTrial, mm: MarkerMap, rm: ResolvedMap, R: np.ndarray
                     got = _on_plate(got, p, R, kw, warnings)
                 found += got
             hs = [e for e in found if e.kind == "heel_strike" and e.side == mm.cycle_side]
+            if want == "forces" and not found:
+                raise PackmjError(f"{raw.path}: [events] source = \"forces\" but the force data give no foot contact "
+                                  f"above {mm.force_threshold_N:g} N")
             if len(hs) >= 2 or want == "forces":
                 return sorted(found, key=lambda e: e.time_s), ("grf" if all(p.side for p in raw.plates) else "forceplate")
             tried.append(f"force plates give {len(hs)} {mm.cycle_side} heel strike(s), a cycle needs 2")
         else:
+            if want == "forces":
+                raise PackmjError(f"{raw.path}: [events] source = \"forces\" but the trial has no force plates or "
+                                  "GRF (give the TRC's GRF .mot with --grf)")
             tried.append("no force plates or GRF")
     if feet is None:
         if want == "kinematic":

@@ -108,15 +108,20 @@ class TrunkMotion:
         if periodic:
             T = tg[-1] - tg[0]
             self.period_s = T
+            # A measured cycle does not close exactly: besides the progression (position mismatch, kept as a
+            # constant velocity) its velocity, acceleration and orientation (angle, rate, angular acceleration)
+            # differ between the last and first sample. Each mismatch is removed by a smooth correction spread
+            # over the whole cycle (``_closure``) instead of being forced into the last sample interval.
             self._v_lin = (p[-1] - p[0]) / T
-            y = p - np.outer(tg, self._v_lin)
+            y = p - _closure(tg, p)
             y[-1] = y[0]  # equal up to rounding; the periodic spline needs them identical
             self._pspline = CubicSpline(tg, y, bc_type="periodic")
-            # Spread the orientation mismatch: R_c(t) = Exp(s log(R_0 R_end^-1)) R(t), s = (t - t0)/T.
+            ref = rot[0]
+            r = (ref.inv() * rot).as_rotvec()
+            r = np.unwrap(r, axis=0) if n > 1 else r
             mis = (rot[0] * rot[-1].inv()).as_rotvec()
             self.closure_rotation_rad = float(np.linalg.norm(mis))
-            s = tg / T
-            rc = Rotation.from_rotvec(np.outer(s, mis)) * rot
+            rc = ref * Rotation.from_rotvec(r - _closure(tg, r))
             k = min(_PERIODIC_PAD, n - 1)
             idx = np.r_[np.arange(n - 1 - k, n - 1), np.arange(n - 1), np.arange(0, k + 1)]
             tt = np.r_[tg[n - 1 - k:n - 1] - T, tg[:n - 1], tg[:k + 1] + T]
@@ -160,6 +165,25 @@ class TrunkMotion:
         """The trunk pose table (the file format of read_trunk_table)."""
         cols = np.column_stack([self.time_s, self.pos_m, self.quat_wxyz])
         return pd.DataFrame(cols, columns=list(TRUNK_COLUMNS))
+
+
+def _closure(tg: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Smooth correction c(t) (N,3) that makes y - c periodic in value, slope and curvature over [0, T].
+
+    With the end mismatches D0 = y(T) - y(0), D1 = y'(T) - y'(0), D2 = y''(T) - y''(0) (from the not-a-knot
+    cubic spline through the samples: accurate for smooth data; replay cuts its cycles away from the trial's
+    filtered edges),
+    c = D0 s + D1 T q1(s) + D2 T^2 q2(s), s = t/T, q1 = s^2/2 - s/2, q2 = s^3/6 - s^2/4 + s/12:
+    q1 carries a unit slope jump and no value or curvature jump, q2 a unit curvature jump only. The
+    acceleration correction is D1/T + D2 (s - 1/2): small and spread over the cycle. (For positions D0 is the
+    trunk's mean progression: the caller adds D0 s back as a constant velocity.)
+    """
+    T = tg[-1] - tg[0]
+    sp = CubicSpline(tg, y)
+    d1 = sp(tg[-1], 1) - sp(tg[0], 1)
+    d2 = sp(tg[-1], 2) - sp(tg[0], 2)
+    s = ((tg - tg[0]) / T)[:, None]
+    return (y[-1] - y[0]) * s + d1 * T * (s * s / 2 - s / 2) + d2 * T * T * (s ** 3 / 6 - s * s / 4 + s / 12)
 
 
 def _row(i: int) -> str:

@@ -49,8 +49,8 @@ def main():
           load_marker_map(ROOT / "examples" / "markers_opensim_gait2354.toml"),
           grf=W1 / "subject01_walk1_grf_15s.mot")
     with tempfile.TemporaryDirectory() as d:
-        trunk, events = gait_source(n_cycles=15, gait=None)
-        st = synthesize(trunk, events, CoreTruth(pack), SynthOptions(rate_hz=100.0, gaps=4))
+        trunk, events, start = gait_source(n_cycles=15, gait=None)
+        st = synthesize(trunk, events, CoreTruth(pack), SynthOptions(rate_hz=100.0, gaps=4), record_from_s=start)
         p = write_synth(st, d)
         bench("virtual-lab C3D, 15 s at 100 Hz, 12 markers with pack markers", p["c3d"], pm.load_pack(p["pack"]),
               load_marker_map(p["markers"]))

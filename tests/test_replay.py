@@ -83,7 +83,8 @@ def test_treadmill_trc_strides_and_excursion_match_source(w1_replay):
     assert np.mean([s["duration_s"] for s in strides]) == pytest.approx(1.23, abs=0.01)
     for lab, v in W1_P2P_MM.items():
         assert np.mean([s["vertical_p2p_mm"][lab] for s in strides]) == pytest.approx(v, abs=EXCURSION_TOL_MM), lab
-    assert sm["cycles_total"] == 12
+    assert sm["cycles_total"] == 11  # the first left stride starts 5 ms after the first sample: edge, not used
+    assert "trial's start or end" in t["rejected_cycles"][0]["reason"]
     # mean over whole cycles: the cycle mean of the vertical acceleration is ~0, so F_py ~ m g cos(tilt)
     assert np.mean(w1_replay.mean_sim["Fp_y_N"]) == pytest.approx(t["mg_cos_tilt_N"], rel=0.02)
     assert 5.0 < np.ptp(w1_replay.mean_sim["u_m"]) * 1e3 < 40.0
@@ -110,9 +111,10 @@ def _truth_pack():
 
 
 def _round_trip(tmp_path, *, noise_m, gaps, sim_mode="steady", seed=4):
-    trunk, events = gait_source(n_cycles=8)
+    trunk, events, start = gait_source(n_cycles=8)
     st = synthesize(trunk, events, CoreTruth(_truth_pack()), SynthOptions(noise_m=noise_m, gaps=gaps, seed=seed,
-                                                                           lab_up="+Y", lab_forward="-Z"))
+                                                                           lab_up="+Y", lab_forward="-Z"),
+                    record_from_s=start)
     paths = write_synth(st, tmp_path)
     res = replay([paths["c3d"]], pm.load_pack(paths["pack"]), load_marker_map(paths["markers"]), sim_mode=sim_mode)
     truth = pd.read_csv(paths["truth"])
@@ -125,11 +127,11 @@ def _rms(x):
 
 def test_round_trip_noise_free_recovers_truth(tmp_path):
     """No noise: the replay's measured and simulated pack equal the truth except for the 15 Hz filter and the
-    spline end effects (first and last 0.2 s excluded): u within 0.01 mm, F_py within 0.2 N RMS (measured
-    0.0006 mm / 0.04 N)."""
+    spline end effects (the first 0.5 s, where the simulation's initial state comes from the filtered edge,
+    and the last 0.2 s excluded): u within 0.01 mm, F_py within 0.2 N RMS."""
     res, truth, _ = _round_trip(tmp_path, noise_m=0.0, gaps=0, sim_mode="continuous")
     r = res.trials[0]
-    i = slice(20, -20)
+    i = slice(50, -20)
     assert _rms((r.meas.u_m - truth["u_m"])[i]) < 1e-5
     assert _rms((r.meas.Fp_N[:, 1] - truth["Fp_y_N"])[i]) < 0.2
     assert _rms((r.sim.u_m - truth["u_m"])[i]) < 1e-5
@@ -153,17 +155,17 @@ def test_round_trip_with_noise_and_gaps(tmp_path):
     # truth cycle means, from the truth table on the same cycles
     from packmj import cycles as cyc
 
-    curves = np.array([cyc.normalise(truth["time_s"].to_numpy(), truth["Fp_y_N"].to_numpy(), c) for c in r.cycles[1:]])
-    meas = np.array([cyc.normalise(r.trial.time_s, r.meas.Fp_N[:, 1], c) for c in r.cycles[1:]])
+    curves = np.array([cyc.normalise(truth["time_s"].to_numpy(), truth["Fp_y_N"].to_numpy(), c) for c in r.cycles])
+    meas = np.array([cyc.normalise(r.trial.time_s, r.meas.Fp_N[:, 1], c) for c in r.cycles])
     assert _rms(meas.mean(axis=0) - curves.mean(axis=0)) < 4.0
-    assert _rms(r.curves_sim["Fp_y_N"][1:].mean(axis=0) - curves.mean(axis=0)) < 4.0
+    assert _rms(r.curves_sim["Fp_y_N"].mean(axis=0) - curves.mean(axis=0)) < 4.0
     assert res.metrics["u_m"]["r"] > 0.99 and res.metrics["Fp_y_N"]["nrmse"] < 0.05
     assert any("filled by cubic spline" in w for w in r.trial.warnings)
 
 
 def test_cli_replay_writes_the_three_outputs(tmp_path, capsys):
-    trunk, events = gait_source(n_cycles=3)
-    st = synthesize(trunk, events, CoreTruth(_truth_pack()), SynthOptions())
+    trunk, events, start = gait_source(n_cycles=3)
+    st = synthesize(trunk, events, CoreTruth(_truth_pack()), SynthOptions(), record_from_s=start)
     p = write_synth(st, tmp_path)
     out = tmp_path / "rep"
     assert main(["replay", str(p["c3d"]), "--pack", str(p["pack"]), "--markers", str(p["markers"]),
@@ -181,22 +183,38 @@ def test_cli_replay_writes_the_three_outputs(tmp_path, capsys):
 
 
 def test_cli_synth_from_a_real_trial(tmp_path, capsys):
-    """The virtual lab on a real trunk motion: the treadmill trial's trunk, its GRF events, into C3D."""
+    """The virtual lab on a real trunk motion: the treadmill trial's trunk and GRF events, into C3D, starting at
+    the first left heel strike with the truth in its steady state; replayed, measured u is within 1 mm RMS of
+    the truth."""
     out = tmp_path / "lab"
     assert main(["synth", "--pack", str(ROOT / "models" / "default_pack.toml"), "--out", str(out),
-                 "--trunk", str(W1 / "subject01_walk1_2p5s_current.trc"), "--markers", str(MAP_OS), "--seed", "3"]) == 0
-    assert "trunk motion of" in capsys.readouterr().out
+                 "--trunk", str(W1 / "subject01_walk1_15s.trc"), "--grf", str(W1 / "subject01_walk1_grf_15s.mot"),
+                 "--markers", str(MAP_OS), "--seed", "3"]) == 0
+    assert "truth in steady state" in capsys.readouterr().out
     info = json.loads((out / "synth.json").read_text())
     assert info["labels"][:4] == ["C7", "T8", "IJ", "PX"] and len(info["labels"]) == 12
     assert info["rate_hz"] == 100.0 and info["events"]
     res = replay([out / "trial.c3d"], pm.load_pack(out / "pack.toml"), load_marker_map(out / "markers.toml"))
-    assert res.trials[0].meas is not None and res.trials[0].trial.event_source == "c3d"
+    r = res.trials[0]
+    assert r.meas is not None and r.trial.event_source == "c3d" and res.n_cycles >= 10
+    truth = pd.read_csv(out / "truth.csv")
+    assert _rms((r.meas.u_m - truth["u_m"])[20:-20]) < 1e-3
+    # the truth starts at the periodic steady state of the source's first left stride, at its heel strike
+    from packmj.synth import steady_start
+    from packmj.trial import load_trial
+
+    src = load_trial(W1 / "subject01_walk1_15s.trc", load_marker_map(MAP_OS), grf=W1 / "subject01_walk1_grf_15s.mot")
+    start, x0 = steady_start(pm.default_pack(), src.trunk, list(src.events))
+    assert start == pytest.approx(0.005, abs=0.01)  # SOURCE.md's first left heel strike
+    assert (truth["u_m"][0], truth["u_dot_mps"][0]) == pytest.approx(x0, abs=1e-12)
 
 
-@pytest.mark.parametrize("case", ["no_trial", "bad_map_key", "too_many_grf", "two_pack_markers", "no_out_parent"])
+@pytest.mark.parametrize("case", ["no_trial", "bad_map_key", "too_many_grf", "two_pack_markers", "no_out_parent",
+                                  "nan_cutoff", "twice", "events_c3d_missing", "wrong_up", "summary_is_folder",
+                                  "empty_pack_markers"])
 def test_cli_replay_bad_input(tmp_path, capsys, case):
-    trunk, events = gait_source(n_cycles=2)
-    st = synthesize(trunk, events, CoreTruth(_truth_pack()), SynthOptions())
+    trunk, events, start = gait_source(n_cycles=2)
+    st = synthesize(trunk, events, CoreTruth(_truth_pack()), SynthOptions(), record_from_s=start)
     p = write_synth(st, tmp_path)
     pack, mmap, trial, out = p["pack"], p["markers"], str(p["c3d"]), tmp_path / "rep"
     args = ["replay", trial, "--pack", str(pack), "--markers", str(mmap), "--out", str(out)]
@@ -209,7 +227,7 @@ def test_cli_replay_bad_input(tmp_path, capsys, case):
         expect = "unknown key [processing] 'cut_off'"
     elif case == "too_many_grf":
         args += ["--grf", "a.mot", "--grf", "b.mot"]
-        expect = "2 GRF files for 1 trials"
+        expect = "2 GRF files for 0 TRC trials"
     elif case == "two_pack_markers":
         text = pack.read_text().replace("PK3 = ", "XK3 = ").replace("PK4 = ", "XK4 = ").replace("PK5 = ", "XK5 = ")
         text = text.replace("PK6 = ", "XK6 = ").replace("PK7 = ", "XK7 = ").replace("PK8 = ", "XK8 = ")
@@ -219,11 +237,38 @@ def test_cli_replay_bad_input(tmp_path, capsys, case):
         out = tmp_path / "a" / "b"
         args[-1] = str(out)
         expect = "does not exist"
+    elif case == "nan_cutoff":
+        args += ["--cutoff", "nan"]
+        expect = "--cutoff nan"
+    elif case == "twice":
+        args.insert(2, trial)
+        expect = "given twice"
+    elif case == "events_c3d_missing":
+        args[1] = str(C3D / "walking2.c3d")
+        args[5] = str(tmp_path / "m.toml")
+        (tmp_path / "m.toml").write_text('[events]\nsource = "c3d"\n')
+        expect = 'source = "c3d" but the file has no events'
+    elif case == "wrong_up":
+        args[1] = str(C3D / "walking2.c3d")
+        args[5] = str(tmp_path / "m.toml")
+        (tmp_path / "m.toml").write_text('[lab]\nup = "+Y"\n')
+        expect = "says [lab] up = '+Y' but the trunk sits above the feet along +Z"
+    elif case == "summary_is_folder":
+        out.mkdir()
+        (out / "summary.json").mkdir()
+        expect = "summary.json: is a folder"
+    elif case == "empty_pack_markers":
+        text = pack.read_text()
+        pack.write_text(text[: text.index("\n[pack.markers]")] + "\n[pack.markers]\n")
+        expect = "[pack.markers]: is empty"
     before = {f: f.read_bytes() for f in tmp_path.iterdir() if f.is_file()}
     assert main(args) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("packmj: error:") and expect in err and "\n" not in err
-    assert not out.exists()
+    if case == "summary_is_folder":  # nothing partial: the other two files were not written either
+        assert sorted(x.name for x in out.iterdir()) == ["summary.json"]
+    else:
+        assert not out.exists()
     assert {f: f.read_bytes() for f in tmp_path.iterdir() if f.is_file()} == before  # inputs untouched
 
 
@@ -244,3 +289,36 @@ def test_long_gap_in_a_real_trial_is_refused_with_its_frame_range(tmp_path, caps
                  "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert "STRN" in err and f"frames {mt.first_frame + i[0]}-{mt.first_frame + i[-1]}" in err
+
+
+def test_a_pack_marker_hidden_for_a_while_leaves_the_pose_to_the_others(tmp_path):
+    """One pack marker occluded for 0.3 s (longer than a fillable gap): the pose there comes from the other 7
+    markers, u stays within 1 mm of the truth, and the trial is not cut short."""
+    from dataclasses import replace
+
+    from packmj.mocap import read_c3d, write_c3d
+
+    trunk, events, start = gait_source(n_cycles=4)
+    st = synthesize(trunk, events, CoreTruth(_truth_pack()), SynthOptions(seed=2), record_from_s=start)
+    p = write_synth(st, tmp_path)
+    mt = read_c3d(p["c3d"])
+    xyz = mt.xyz_m.copy()
+    xyz[150:180, mt.labels.index("PK1")] = np.nan
+    write_c3d(p["c3d"], replace(mt, xyz_m=xyz))
+    res = replay([p["c3d"]], pm.load_pack(p["pack"]), load_marker_map(p["markers"]))
+    r = res.trials[0]
+    assert len(r.trial.time_s) == len(mt.time_s) and "PK1" in r.trial.pack_labels
+    assert any("PK1: not seen in 30 frame(s)" in w for w in r.trial.warnings)
+    truth = pd.read_csv(p["truth"])
+    assert _rms((r.meas.u_m - truth["u_m"])[20:-20]) < 1e-3
+    assert _rms((r.meas.u_m - truth["u_m"])[150:180]) < 1.5e-3
+
+
+def test_steady_cycle_of_a_real_stride_has_no_closure_artefact(c3d_replay):
+    """A measured stride is not periodic; closing it must not put a spike at heel strike: at 0 % and 100 % every
+    simulated force and moment differs from its neighbour by no more than the largest step inside the cycle
+    (before the smooth closure, walking2's F_pz read -593 N there against ~15 N)."""
+    for ch in ("Fp_x_N", "Fp_y_N", "Fp_z_N", "Mp_x_Nm", "Mp_y_Nm", "Mp_z_Nm"):
+        x = c3d_replay.mean_sim[ch]
+        inner = np.max(np.abs(np.diff(x[1:-1])))
+        assert abs(x[1] - x[0]) <= 1.5 * inner and abs(x[-1] - x[-2]) <= 1.5 * inner, ch
