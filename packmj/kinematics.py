@@ -11,6 +11,12 @@ and backward (scipy.signal.sosfiltfilt), its design cut-off raised by Winter's c
 1/(sqrt(2) - 1)^(1/4) = 1/0.802 so that the two-pass response is -3 dB at the stated cut-off (Winter,
 Biomechanics and Motor Control of Human Movement, 4th ed., 2009, sec. 3.4.4).
 
+Trunk orientation: a second zero-lag low-pass, 8 Hz by default (``lowpass_rotation``; [processing]
+orientation_cutoff_hz, 0 = off). Trunk rotations in walking carry nothing above ~5 Hz, but landmark noise in
+the orientation is differentiated twice and multiplied by the ~0.2 m lever arm to the pack: in the virtual lab
+(0.5 mm noise, 100 Hz) the simulated cycle-mean F_pz was 19 N RMS from the truth (truth range 30 N) with
+the 15 Hz marker filter alone, 4.6 N with the 8 Hz orientation filter (F_px 7.8 -> 4.1 N, M_px 1.25 -> 0.3 N m).
+
 Velocities and accelerations (CoM, angular rate and acceleration in body axes) come from the C2 splines of
 ``TrunkMotion`` through the filtered poses (the same kinematics the engines use).
 """

@@ -34,6 +34,8 @@ from .errors import PackmjError
 DEFAULT_COM_OFFSET_M = (-0.07, -0.23, 0.0)
 #: Default 2 x 2nd-order (forward-backward) Butterworth cut-off, Hz (the paper's 15 Hz).
 DEFAULT_CUTOFF_HZ = 15.0
+#: Second low-pass of the trunk orientation, Hz (module docstring of packmj.kinematics); 0 switches it off.
+DEFAULT_ORIENTATION_CUTOFF_HZ = 8.0
 #: Longest gap filled by spline interpolation, s; longer gaps inside the analysed span are refused.
 DEFAULT_MAX_GAP_S = 0.1
 #: Vertical ground force that marks foot contact, N.
@@ -85,7 +87,7 @@ class MarkerMap:
     force_threshold_N: float = DEFAULT_FORCE_THRESHOLD_N
     cycle_side: str = "left"
     cutoff_hz: float = DEFAULT_CUTOFF_HZ
-    orientation_cutoff_hz: float | None = None   # a second, lower low-pass of the trunk orientation (None: none)
+    orientation_cutoff_hz: float = DEFAULT_ORIENTATION_CUTOFF_HZ  # second low-pass of the trunk orientation (0: none)
     max_gap_s: float = DEFAULT_MAX_GAP_S
     source: str = "<default marker map>"
 
@@ -175,7 +177,7 @@ def marker_map_from_dict(doc: dict, source: str = "<marker map>") -> MarkerMap:
         kw["cutoff_hz"] = _number(pr["cutoff_hz"], f"{source}: [processing] cutoff_hz", 0.0, 1e4)
     if "orientation_cutoff_hz" in pr:
         kw["orientation_cutoff_hz"] = _number(pr["orientation_cutoff_hz"], f"{source}: [processing] orientation_cutoff_hz",
-                                              0.0, 1e4)
+                                              -1e-12, 1e4)
     if "max_gap_s" in pr:
         kw["max_gap_s"] = _number(pr["max_gap_s"], f"{source}: [processing] max_gap_s", -1e-12, 10.0)
     return MarkerMap(**kw)

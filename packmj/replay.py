@@ -43,6 +43,8 @@ from .trunk import TrunkMotion
 #: Channels compared over the gait cycle (simulate-output names).
 CHANNELS = OUTPUT_COLUMNS[1:]
 SIM_MODES = ("steady", "continuous")
+#: The steady-state continuation starts this long before the first cycle (spline start-up kept out of it), s.
+LEAD_S = 0.1
 #: Warning lines printed in the one-screen summary (all are in summary.json).
 MAX_WARNING_LINES = 8
 #: Cycles that start or end closer than this to the first / last sample are not used (end effects).
@@ -111,19 +113,24 @@ def _strides(trial: Trial) -> list[dict]:
 
 
 def _steady_run(pack: Pack, trial: Trial, c0, engine: str) -> tuple[np.ndarray, dict, tuple]:
-    """Simulation from the periodic steady state of cycle c0 at its heel strike to the end of the trial:
-    (times, simulate-output columns, initial state)."""
+    """Simulation from the periodic steady state of cycle c0 to the end of the trial: (times, simulate-output
+    columns, initial state). It starts LEAD_S before c0's heel strike, in the state the periodic solution has
+    LEAD_S before the end of its cycle, so that the new trunk spline's start is not inside any cycle."""
     n = max(int(round(c0.duration_s * trial.rate_hz)), 50) + 1
     t = np.linspace(c0.start_s, c0.end_s, n)
     s = trial.trunk.evaluate(t)
     tm = TrunkMotion(t, s.pos_m, continuous_quat_wxyz(s.R_trunk_to_world), periodic=True,
                      source=f"{trial.path} cycle {c0.start_s:.3f}-{c0.end_s:.3f} s")
-    x0 = tuple(steady_state(pack, tm, engine=engine, method="shooting").x0)
+    resp = steady_state(pack, tm, engine=engine, method="shooting").response
+    j = int(np.searchsorted(t, c0.end_s - LEAD_S))
+    lead = c0.end_s - t[j]
+    x0 = (float(resp.u_m[j]), float(resp.u_dot_mps[j]))
     dt = 1.0 / trial.rate_hz
-    tt = c0.start_s + dt * np.arange(int(np.floor((trial.time_s[-1] - c0.start_s) / dt + 1e-9)) + 1)
+    t_start = max(c0.start_s - lead, trial.time_s[0])
+    tt = t_start + dt * np.arange(int(np.floor((trial.time_s[-1] - t_start) / dt + 1e-9)) + 1)
     s = trial.trunk.evaluate(tt)
     run = make_engine(pack, TrunkMotion(tt, s.pos_m, continuous_quat_wxyz(s.R_trunk_to_world),
-                                        source=f"{trial.path} from {c0.start_s:.3f} s"), engine).run(*x0)
+                                        source=f"{trial.path} from {t_start:.3f} s"), engine).run(*x0)
     return tt, run.columns(), x0
 
 

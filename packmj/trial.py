@@ -161,13 +161,17 @@ def load_trial(path: str | Path, mm: MarkerMap, *, pack: Pack | None = None, grf
     markers = {k: lowpass(to_paper(win.marker(k)), win.rate_hz, mm.cutoff_hz, where=where) for k in rm.trunk_labels}
     lm = {role: markers[lab] for role, lab in rm.trunk.items()}
     R_trunk = thorax_frame(rm.trunk_set, lm, where=where)
-    if mm.orientation_cutoff_hz is not None and mm.orientation_cutoff_hz < mm.cutoff_hz:
+    if 0 < mm.orientation_cutoff_hz < mm.cutoff_hz:
         R_trunk = lowpass_rotation(R_trunk, win.rate_hz, mm.orientation_cutoff_hz, where=where)
     tilt = np.degrees(np.arccos(np.clip(np.mean(R_trunk[:, 1, 1]), -1, 1)))
     if tilt > 45.0:
         raise PackmjError(f"{path}: the trunk leans {tilt:.0f} deg from vertical on average: check [lab] up / "
                           "forward and the thorax labels in the marker map")
-    trunk = body_motion(t, lm["IJ"], R_trunk, mm.com_offset_m, source=f"{path} trunk")
+    # The CoM is IJ + R offset; on a rigid thorax it is equally the landmarks' centroid + R (offset - centroid
+    # in trunk axes), which averages the landmarks' noise instead of taking IJ's alone.
+    cen = np.mean([lm[k] for k in rm.trunk], axis=0)
+    cen_local = np.mean(np.einsum("nji,nj->ni", R_trunk, cen - lm["IJ"]), axis=0)
+    trunk = body_motion(t, cen, R_trunk, np.asarray(mm.com_offset_m) - cen_local, source=f"{path} trunk")
     if pack_labels:
         i0 = win.first_frame - raw.first_frame
         pk = _pack_tracks(raw, pack, pack_labels, slice(i0, i0 + len(t)), mm, R, warnings)

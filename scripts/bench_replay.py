@@ -43,6 +43,25 @@ def bench(label, path, pack, mm, grf=None, repeats=3):
           f"total {total:.2f} s (best of {repeats}); total/target = {total / TARGET_S:.2f}")
 
 
+def bench_cli(repeats=3):
+    """Wall clock of the whole command (interpreter start, imports, replay, outputs) for the 15 s TRC."""
+    import subprocess
+    import sys
+
+    best = None
+    with tempfile.TemporaryDirectory() as d:
+        cmd = [sys.executable, "-m", "packmj", "replay", str(W1 / "subject01_walk1_15s.trc"), "--grf",
+               str(W1 / "subject01_walk1_grf_15s.mot"), "--pack", str(ROOT / "models" / "default_pack.toml"),
+               "--markers", str(ROOT / "examples" / "markers_opensim_gait2354.toml"), "--out", d]
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=True, capture_output=True)
+            dt = time.perf_counter() - t0
+            best = dt if best is None else min(best, dt)
+    print(f"packmj replay command on the 15 s TRC, wall clock incl. start-up and imports: {best:.2f} s "
+          f"(best of {repeats}); /target = {best / TARGET_S:.2f}")
+
+
 def main():
     pack = pm.default_pack()
     bench("shared treadmill trial subject01_walk1_15s.trc (60 Hz)", W1 / "subject01_walk1_15s.trc", pack,
@@ -52,8 +71,9 @@ def main():
         trunk, events, start = gait_source(n_cycles=15, gait=None)
         st = synthesize(trunk, events, CoreTruth(pack), SynthOptions(rate_hz=100.0, gaps=4), record_from_s=start)
         p = write_synth(st, d)
-        bench("virtual-lab C3D, 15 s at 100 Hz, 12 markers with pack markers", p["c3d"], pm.load_pack(p["pack"]),
+        bench("virtual-lab C3D, 15 cycles at 100 Hz, 12 markers with pack markers", p["c3d"], pm.load_pack(p["pack"]),
               load_marker_map(p["markers"]))
+    bench_cli()
 
 
 if __name__ == "__main__":

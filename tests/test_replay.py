@@ -160,6 +160,13 @@ def test_round_trip_with_noise_and_gaps(tmp_path):
     assert _rms(meas.mean(axis=0) - curves.mean(axis=0)) < 4.0
     assert _rms(r.curves_sim["Fp_y_N"].mean(axis=0) - curves.mean(axis=0)) < 4.0
     assert res.metrics["u_m"]["r"] > 0.99 and res.metrics["Fp_y_N"]["nrmse"] < 0.05
+    # the other channels on the cycle means (truth ranges: F_px 27 N, F_pz 30 N, M_px 0.9 N m); the simulated
+    # ones carry the trunk landmarks' noise through the lever arm (8 Hz orientation filter; 15 Hz alone: F_pz 19 N)
+    for ch, tol_sim, tol_meas in (("Fp_x_N", 6.0, 4.0), ("Fp_z_N", 7.0, 4.0), ("Mp_x_Nm", 0.45, 0.4)):
+        tc = np.array([cyc.normalise(truth["time_s"].to_numpy(), truth[ch].to_numpy(), c) for c in r.cycles]).mean(0)
+        mc = np.array([cyc.normalise(r.trial.time_s, r.meas.columns()[ch], c) for c in r.cycles]).mean(0)
+        assert _rms(r.curves_sim[ch].mean(axis=0) - tc) < tol_sim, ch
+        assert _rms(mc - tc) < tol_meas, ch
     assert any("filled by cubic spline" in w for w in r.trial.warnings)
 
 
