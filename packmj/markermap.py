@@ -43,7 +43,7 @@ DEFAULT_FORCE_THRESHOLD_N = 20.0
 
 AXES = ("+X", "-X", "+Y", "-Y", "+Z", "-Z")
 EVENT_SOURCES = ("auto", "c3d", "forces", "kinematic")
-TRUNK_SETS = ("auto", "isb", "shoulders")
+TRUNK_SETS = ("auto", "isb", "isb_no_t8", "shoulders")
 
 #: Fallback labels, first match wins (ISB names, Plug-in Gait names, OpenSim Gait2354 names).
 FALLBACKS: dict[str, tuple[str, ...]] = {
@@ -229,6 +229,9 @@ def resolve(mm: MarkerMap, has, where: str, explain=None) -> ResolvedMap:
 
     def try_set(name: str):
         try:
+            if name == "isb_no_t8":
+                notes.append("set isb_no_t8: T8 taken as PX + (C7 - IJ); y_t runs along the sternum")
+                return "isb_no_t8", {r: pick(r, True) for r in ("C7", "IJ", "PX")}
             if name == "isb":
                 roles = {r: pick(r, True) for r in ("C7", "IJ", "PX")}
                 t8 = pick("T8", False)

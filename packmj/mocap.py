@@ -697,6 +697,12 @@ def read_trc(path: str | Path, *, units: str | None = None) -> MarkerTrial:
     if not data_lines:
         raise PackmjError(f"{name}: no data rows after the 5-line header")
     width = max(line.count("\t") + 1 for line in data_lines)
+    short = [(ln, line.count("\t") + 1) for ln, line in zip(line_nos, data_lines) if line.count("\t") + 1 < ncols]
+    if short:
+        shown = ", ".join(f"line {ln} ({(ncols - c + 2) // 3} markers)" for ln, c in short[:3])
+        warnings.append(f"{name}: {len(short)} data row(s) have fewer cells than the header's {ncols} columns "
+                        f"(truncated rows?); their missing markers are treated as gaps: {shown}"
+                        + (", ..." if len(short) > 3 else ""))
     df = pd.read_csv(io.StringIO("\n".join(data_lines)), sep="\t", header=None, dtype=str, keep_default_na=False,
                      names=list(range(max(width, ncols))), quoting=3, engine="c")
     if df.shape[1] > ncols:

@@ -176,9 +176,9 @@ def test_eq11_from_markers_matches_analytic_force_and_moment():
     np.testing.assert_allclose(m.Mpack_Nm, np.cross(m.r_m, Fpack_ref) - np.einsum("nij,nj->ni", R, m.Mp_Nm), atol=1e-9)
 
 
-def test_eq11_error_falls_fourth_order_with_sample_rate():
-    """The spline derivatives converge at O(h^2) for acceleration (cubic spline, interior): halving h cuts the
-    interior force error by ~4x."""
+def test_eq11_error_converges_at_second_order_with_sample_rate():
+    """Acceleration from a cubic spline through exact samples converges at O(h^2) in the interior: halving the
+    sample interval cuts the force error by ~4x (asserted 3-6, which excludes first and third order)."""
     pack = make_pack()
     pack = type(pack)(**{**pack.__dict__, "markers_m": box_corners_m()})
     errs = []
@@ -191,7 +191,7 @@ def test_eq11_error_falls_fourth_order_with_sample_rate():
         i = (t > 0.5) & (t < 1.5)
         errs.append(np.max(np.abs(mres.Fp_N - F_ref)[i]))
     ratios = [errs[0] / errs[1], errs[1] / errs[2]]
-    assert all(3.0 < r < 20.0 for r in ratios), (errs, ratios)
+    assert all(3.0 < r < 6.0 for r in ratios), (errs, ratios)
 
 
 def test_body_motion_offsets_origin_in_body_axes():

@@ -452,3 +452,13 @@ def test_read_trial_dispatch_and_bad_files(tmp_path):
     path.write_text("\n".join(text) + "\n")
     with pytest.raises(PackmjError, match=r"^t\.trc: line 11, column X2 \(T10 x\): '12,5' is not a number$"):
         read_trc(path)
+
+
+def test_trc_truncated_row_is_reported(tmp_path):
+    """A data row cut short (a truncated write) is not silently taken as gaps: a warning names the line."""
+    lines = TRC_2P5S.read_text().split("\n")
+    lines[60] = lines[60][: len(lines[60]) // 3]
+    bad = tmp_path / "trunc.trc"
+    bad.write_text("\n".join(lines))
+    t = read_trc(bad)
+    assert any("fewer cells" in w and "line 61" in w for w in t.warnings)

@@ -25,6 +25,8 @@ def test_default_map_resolves_fallbacks_and_sets():
     assert "T8: using marker 'T10'" in rm.notes
     rm = resolve(MarkerMap(), (labels - {"T10"}).__contains__, "x.c3d")
     assert rm.trunk_set == "isb_no_t8" and "T8" not in rm.trunk
+    rm = resolve(MarkerMap(trunk_set="isb_no_t8"), labels.__contains__, "x.c3d")  # forced, although T10 exists
+    assert rm.trunk_set == "isb_no_t8" and set(rm.trunk) == {"C7", "IJ", "PX"}
     os_labels = {"Sternum", "R.Acromium", "L.Acromium", "V.Sacral", "L.Heel", "R.Heel"}
     rm = resolve(MarkerMap(), os_labels.__contains__, "x.trc")
     assert rm.trunk_set == "shoulders" and rm.trunk["IJ"] == "Sternum" and rm.trunk["sacrum"] == "V.Sacral"
