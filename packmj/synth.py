@@ -282,3 +282,50 @@ def write_synth(st: SynthTrial, out_dir: str | Path, *, name: str = "trial") -> 
 
 __all__ = ["CoreTruth", "SynthOptions", "SynthTrial", "TruthRun", "box_corners_m", "gait_source", "synthesize",
            "write_synth", "STANDARD_THORAX_FROM_IJ_M"]
+
+
+@dataclass(frozen=True)
+class TissueTruth:
+    """Truth with soft tissue in series with the suspension (packmj.chain.Tissue): the pack slides s = w + u
+    along y_t, w the tissue's deflection. Integrated by the batched chain integrator (RK4, the engines' step
+    grid); forces from the pack's kinematics (eq. 3 with s, eq. 9, 4b, 10)."""
+
+    pack: Pack
+    tissue: object
+    dt_max_s: float = 1e-3
+
+    def run(self, trunk: TrunkMotion, x0=None) -> TruthRun:
+        from .analytic import forcing_terms, gravity_pack, pack_acceleration, substeps
+        from .chain import integrate, theta_of
+
+        n_sub = substeps(trunk.dt_s, self.dt_max_s)
+        h = trunk.dt_s / n_sub
+        nstep = (trunk.n - 1) * n_sub
+        A0, kw = forcing_terms(self.pack, trunk.evaluate_since_start(0.5 * h * np.arange(2 * nstep + 1)))
+        m = self.pack.mass_kg
+        s = trunk.samples
+        if x0 is None:
+            g_y = float(s.R_trunk_to_world[0][:, 1] @ np.array([0.0, -G_MPS2, 0.0]))
+            x0 = (self.pack.static_sag_m(g_y), 0.0, m * g_y / self.tissue.k_N_per_m, 0.0)
+        elif len(x0) == 2:
+            x0 = (x0[0], x0[1], -m * G_MPS2 / self.tissue.k_N_per_m, 0.0)
+        run = integrate(theta_of(self.pack.suspension)[None], m, A0[None], kw[None], h, [x0], tissue=self.tissue)
+        if run.diverged.any():
+            raise PackmjError("tissue truth: the pack's slide diverged")
+        sl = slice(None, None, n_sub)
+        u, ud, udd = run.u_m[0, sl], run.u_dot_mps[0, sl], run.u_ddot_mps2[0, sl]
+        w, wd, wdd = run.w_m[0, sl], run.w_dot_mps[0, sl], run.w_ddot_mps2[0, sl]
+        S, Sd, Sdd = u + w, ud + wd, udd + wdd
+        a_p = pack_acceleration(s.acc_trunk_mps2, s.omega_radps, s.alpha_radps2, self.pack.d_m, S, Sd, Sdd)
+        Fp = m * (a_p - gravity_pack(s.R_trunk_to_world))
+        J = self.pack.J_kgm2
+        Mp = s.alpha_radps2 @ J.T + np.cross(s.omega_radps, s.omega_radps @ J.T)
+        r = np.tile(self.pack.d_m, (len(S), 1))
+        r[:, 1] += S
+        susp = self.pack.suspension
+        resp = PackResponse(time_s=trunk.time_s.copy(), u_m=S, u_dot_mps=Sd, u_ddot_mps2=Sdd, Fp_N=Fp, Mp_Nm=Mp,
+                            Fpack_N=-Fp, Mpack_Nm=np.cross(r, -Fp) - Mp, Fp_y_elastic_N=-susp.elastic_N(u),
+                            Fp_y_damping_N=-susp.damping_N(ud), Fp_y_inertial_N=-susp.inertial_N(udd),
+                            info={"engine": "chain (tissue)", "tissue_w_m": w})
+        pos = s.pos_m + np.einsum("nij,nj->ni", s.R_trunk_to_world, r)
+        return TruthRun(response=resp, pack_pos_m=pos, R_pack_to_world=s.R_trunk_to_world)

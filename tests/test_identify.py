@@ -1,0 +1,238 @@
+"""Suspension identification: rig data file, harmonic balance and time-domain fits, in vivo, joint, seed scenario."""
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import packmj as pm
+from packmj.chain import PARAM_NAMES, Tissue, theta_of
+from packmj.cli import main
+from packmj.identify import (gait_series, identify_gait, identify_rig_harmonic, identify_rig_time_domain,
+                             simulate_gait)
+from packmj.markermap import load_marker_map
+from packmj.rig import RigData, RigSetup, read_rig_data, simulate_rig, write_rig_data
+from packmj.synth import CoreTruth, SynthOptions, TissueTruth, gait_source, steady_start, synthesize, write_synth
+from packmj.trial import load_trial
+
+ROOT = Path(__file__).resolve().parents[1]
+W1 = ROOT.parent / "shared" / "data" / "gait" / "opensim_gait2354_subject01_walk1"
+TRUTH = pm.default_pack()
+TT = theta_of(TRUTH.suspension)
+#: a starting/base pack far from the truth in every suspension parameter
+BASE = replace(TRUTH, suspension=pm.Suspension(a=(3500.0, 5e3, 5e4), b=(80.0, 10.0, 1.0), c=(0.5, 0.01, 0.0005)))
+
+
+@pytest.fixture(scope="module")
+def rig_clean():
+    return simulate_rig(TRUTH)
+
+
+@pytest.fixture(scope="module")
+def rig_noisy():
+    return simulate_rig(TRUTH, setup=RigSetup(noise=0.01, seed=1))
+
+
+def _rel(th):
+    return np.abs(th - TT) / np.abs(TT)
+
+
+def test_rig_file_round_trip_csv_and_parquet(rig_noisy, tmp_path):
+    for name in ("rig.csv", "rig.parquet"):
+        write_rig_data(rig_noisy, tmp_path / name)
+        back = read_rig_data(tmp_path / name)
+        assert back.meta["pack_mass_kg"] == 11.5 and back.run_ids == rig_noisy.run_ids
+        np.testing.assert_allclose(back.frame["acc_pack_mps2"], rig_noisy.frame["acc_pack_mps2"], rtol=1e-10)
+
+
+@pytest.mark.parametrize("case", ["missing_column", "nan", "non_uniform", "one_period", "no_header", "bad_mass"])
+def test_rig_file_bad_input(rig_clean, tmp_path, case):
+    p = tmp_path / "rig.csv"
+    write_rig_data(rig_clean, p)
+    text = p.read_text().splitlines()
+    head = [x for x in text if x.startswith("#")]
+    body = [x for x in text if not x.startswith("#")]
+    if case == "missing_column":
+        df = pd.read_csv(p, comment="#").drop(columns="load_cell_N")
+        p.write_text("\n".join(head) + "\n" + df.to_csv(index=False))
+        expect = "missing column 'load_cell_N'"
+    elif case == "nan":
+        cells = body[10].split(",")
+        cells[6] = "nan"
+        body[10] = ",".join(cells)
+        p.write_text("\n".join(head + body) + "\n")
+        expect = "column 'acc_pack_mps2', data row 10"
+    elif case == "non_uniform":
+        df = pd.read_csv(p, comment="#")
+        df.loc[5, "time_s"] += 0.0007
+        p.write_text("\n".join(head) + "\n" + df.to_csv(index=False))
+        expect = "not uniformly sampled"
+    elif case == "one_period":
+        df = pd.read_csv(p, comment="#")
+        g = df[df["run"] == 1]
+        df = df[(df["run"] != 1) | (df["time_s"] < 1.5)]  # run 1: 0.5 Hz, 0.75 periods left
+        p.write_text("\n".join(head) + "\n" + df.to_csv(index=False))
+        expect = "expected at least 2 whole periods"
+        assert len(g)
+    elif case == "no_header":
+        p.write_text("\n".join(body) + "\n")
+        expect = "format"
+    elif case == "bad_mass":
+        p.write_text("\n".join(x if not x.startswith("# pack_mass_kg") else "# pack_mass_kg = -1" for x in head)
+                     + "\n" + "\n".join(body) + "\n")
+        expect = "pack_mass_kg = -1"
+    with pytest.raises(pm.PackmjError, match=expect.replace("(", r"\(").replace(")", r"\)")):
+        read_rig_data(p)
+
+
+def test_noise_free_rig_recovers_all_nine_within_1_percent(rig_clean):
+    """Harmonic balance and time-domain least squares on noise-free rig data (12 runs): every parameter within
+    1 % (measured: harmonic balance within 0.2 %, time domain within 0.01 %), none flagged."""
+    hb = identify_rig_harmonic(rig_clean)
+    assert np.all(_rel(hb.theta) < 0.01), dict(zip(PARAM_NAMES, _rel(hb.theta)))
+    assert hb.poorly_determined == []
+    td = identify_rig_time_domain(rig_clean, start=hb)
+    assert np.all(_rel(td.theta) < 0.01), dict(zip(PARAM_NAMES, _rel(td.theta)))
+
+
+def test_noisy_rig_determined_within_10_percent_and_the_rest_flagged(rig_noisy):
+    """1 % sensor noise: every parameter not flagged is within 10 % of the truth; at least a1 and b1 are
+    determined; the force response of the identified pack reproduces the truth's within 2 % nRMSE in every run."""
+    for fit in (identify_rig_harmonic(rig_noisy),):
+        det = [i for i, n in enumerate(PARAM_NAMES) if n not in fit.poorly_determined]
+        assert {0, 3} <= set(det)
+        assert np.all(_rel(fit.theta)[det] < 0.10), dict(zip(PARAM_NAMES, _rel(fit.theta)))
+        runs = [(f, a) for _, f, a, _ in rig_noisy.runs()]
+        sim_fit, sim_true = simulate_rig(fit.pack, runs), simulate_rig(TRUTH, runs)
+        for (rid, *_ , g1), (_, *_, g2) in zip(sim_fit.runs(), sim_true.runs()):
+            F1, F2 = 11.5 * (g1["acc_pack_mps2"].to_numpy() + 9.81), 11.5 * (g2["acc_pack_mps2"].to_numpy() + 9.81)
+            assert np.sqrt(np.mean((F1 - F2) ** 2)) / np.ptp(F2) < 0.02, rid
+        assert fit.diagnosis["recommended_runs"]  # poorly determined ones come with suggested extra runs
+
+
+def test_non_periodic_and_too_few_runs_are_refused(rig_clean):
+    # a run recorded from the start of the transient (no settling)
+    tr = simulate_rig(TRUTH, [(2.0, 0.02), (3.0, 0.01), (4.0, 0.01)], RigSetup(settle_s=0.0, record_periods=4))
+    fr = tr.frame.copy()
+    # replace run 1's pack accelerometer by a signal whose amplitude grows through the record
+    g = fr["run"] == 1
+    fr.loc[g, "acc_pack_mps2"] *= np.linspace(0.6, 1.4, g.sum())
+    with pytest.raises(pm.PackmjError, match="run 1 .*not periodic"):
+        identify_rig_harmonic(RigData(frame=fr, meta=tr.meta, source="grow.csv"))
+    few = RigData(frame=rig_clean.frame[rig_clean.frame["run"].isin([1, 2])], meta=rig_clean.meta, source="few.csv")
+    with pytest.raises(pm.PackmjError, match="too few to identify"):
+        identify_rig_harmonic(few)
+
+
+# ------------------------------------------------------------------------------------------------ in vivo
+def _trial(tmp, seed, speed, sf, truth=None, n_cycles=8):
+    trunk, ev, start = gait_source(pm.WalkingGait(speed_mps=speed, step_frequency_hz=sf), n_cycles=n_cycles)
+    st = synthesize(trunk, ev, truth or CoreTruth(TRUTH), SynthOptions(seed=seed), record_from_s=start)
+    d = tmp / f"t{seed}"
+    d.mkdir()
+    p = write_synth(st, d)
+    pk = pm.load_pack(p["pack"])
+    return gait_series(load_trial(p["c3d"], load_marker_map(p["markers"]), pack=pk), pk), p
+
+
+@pytest.fixture(scope="module")
+def gait_set(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("gait")
+    train = [_trial(tmp, 1, 1.4, 1.9)[0], _trial(tmp, 2, 1.6, 2.0)[0]]
+    held = _trial(tmp, 7, 1.8, 2.1)[0]
+    return train, held
+
+
+def test_in_vivo_fit_recovers_what_it_can_determine(gait_set):
+    """Two virtual-lab trials (0.5 mm noise), base pack 20-90 % off in every parameter: the forward selection
+    keeps the determined parameters (a1 and b1 here) within 10 % of the truth and holds the others at the base
+    values, saying so; nothing undetermined is left free."""
+    train, _ = gait_set
+    fit = identify_gait(train, BASE)
+    free = [i for i in range(9) if not fit.held[i]]
+    assert {0, 3} <= set(free)
+    assert np.all(_rel(fit.theta)[free] < 0.10), dict(zip(PARAM_NAMES, _rel(fit.theta)))
+    assert not fit.poorly_determined
+    assert any("held at the base pack's values" in w for w in fit.warnings)
+
+
+def test_joint_fit_beats_either_alone_on_a_held_out_trial(gait_set):
+    """Rig data of a modest test (4 runs, 2 % noise) and two gait trials; on a third, held-out trial the joint
+    fit predicts the pack's slide closer to the truth model's prediction (same measured trunk: the parameter
+    error alone) than the rig-only and the gait-only fits (measured 0.09 / 0.16 / 0.17 mm RMS)."""
+    train, held = gait_set
+    rig = simulate_rig(TRUTH, [(1.0, 0.02), (2.0, 0.02), (3.0, 0.01), (4.0, 0.008)], RigSetup(noise=0.02, seed=0))
+    fits = {"rig": identify_rig_harmonic(rig, base=BASE), "gait": identify_gait(train, BASE),
+            "joint": identify_gait(train, BASE, rig=rig, select=False)}
+    u_truth, _ = simulate_gait(TT[None], held)
+    err = {k: float(np.sqrt(np.mean((simulate_gait(f.theta[None], held)[0][0, held.use] - u_truth[0, held.use]) ** 2)))
+           for k, f in fits.items()}
+    assert err["joint"] < err["rig"] and err["joint"] < err["gait"], err
+
+
+def test_seed_scenario_stiff_rig_misses_the_tissue(tmp_path):
+    """The paper's situation (its Figs. 7-11): suspension identified on a stiff rig (no tissue), while in vivo soft
+    tissue (10 kN/m, 300 N s/m) sits in series. Replayed on the real treadmill trunk motion, the simulated F_py
+    carries more of the high stride harmonics (k = 6, 7; ~5-6 Hz) than the measured one (ratio > 1.4, measured
+    1.9), and less of the low ones; with the tissue-free truth the same pipeline gives ratios within 25 % of 1."""
+    from packmj.replay import replay
+
+    fit = identify_rig_harmonic(simulate_rig(TRUTH, setup=RigSetup(noise=0.01, seed=2)))
+    src = load_trial(W1 / "subject01_walk1_15s.trc", load_marker_map(ROOT / "examples" / "markers_opensim_gait2354.toml"),
+                     grf=W1 / "subject01_walk1_grf_15s.mot")
+    start, x0 = steady_start(TRUTH, src.trunk, list(src.events))
+    ratios = {}
+    for name, truth in (("tissue", TissueTruth(TRUTH, Tissue(10000.0, 300.0, 1.0))), ("none", CoreTruth(TRUTH))):
+        st = synthesize(src.trunk, list(src.events), truth, SynthOptions(seed=1), record_from_s=start, x0=x0)
+        d = tmp_path / name
+        d.mkdir()
+        p = write_synth(st, d)
+        res = replay([p["c3d"]], replace(pm.load_pack(p["pack"]), suspension=fit.pack.suspension),
+                     load_marker_map(p["markers"]))
+        ratios[name] = {h["k"]: h["amplitude_ratio"] for h in res.metrics["Fp_y_N"]["harmonics"]}
+    assert ratios["tissue"][6] > 1.4 and ratios["tissue"][7] > 1.4, ratios
+    assert ratios["tissue"][2] < 0.95
+    assert all(abs(ratios["none"][k] - 1) < 0.25 for k in (2, 4, 6)), ratios
+
+
+# -------------------------------------------------------------------------------------------------- CLI
+def test_cli_rig_simulate_and_identify(tmp_path, capsys):
+    rig = tmp_path / "rig.csv"
+    assert main(["rig", "simulate", str(ROOT / "models" / "default_pack.toml"), "--out", str(rig)]) == 0
+    out = tmp_path / "params.toml"
+    assert main(["identify", "rig", str(rig), "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "rig harmonic balance" in text and "a1" in text
+    fitted = pm.load_pack(out)  # a pack file simulate/replay accept
+    assert np.all(np.abs(theta_of(fitted.suspension) - TT) / TT < 0.01)
+    rep = json.loads(out.with_suffix(".json").read_text())
+    assert set(rep["parameters"]) == set(PARAM_NAMES) and len(rep["residuals"]) == 12
+    assert rep["comparison"]["method"] == "rig time-domain least squares"
+    assert out.with_suffix(".txt").read_text().startswith("packmj identify")
+
+
+def test_cli_identify_gait_and_bad_input(tmp_path, capsys):
+    _, p = _trial(tmp_path, 3, 1.6, 2.0, n_cycles=5)
+    out = tmp_path / "g.toml"
+    assert main(["identify", "gait", str(p["c3d"]), "--pack", str(p["pack"]), "--markers", str(p["markers"]),
+                 "--out", str(out)]) == 0
+    fitted = pm.load_pack(out)
+    assert fitted.marker_labels == pm.load_pack(p["pack"]).marker_labels  # the pack file keeps its markers
+    capsys.readouterr()
+    cases = [
+        (["identify", "gait", str(W1 / "subject01_walk1_2p5s_current.trc"), "--pack", str(p["pack"]), "--out",
+          str(tmp_path / "x.toml")], "no pack markers"),
+        (["identify", "rig", str(tmp_path / "none.csv"), "--out", str(tmp_path / "x.toml")], "no such rig-data file"),
+        (["identify", "gait", str(p["c3d"]), "--pack", str(p["pack"]), "--out", str(tmp_path / "x.toml"),
+          "--fix", "a9"], "unknown parameter 'a9'"),
+        (["rig", "simulate", str(ROOT / "models" / "default_pack.toml"), "--out", str(tmp_path / "r.csv"),
+          "--runs", "1:25,2"], "FREQ_HZ:AMPLITUDE_MM"),
+    ]
+    for args, expect in cases:
+        assert main(args) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("packmj: error:") and expect in err and "\n" not in err, (args, err)
+        assert not (tmp_path / "x.toml").exists() and not (tmp_path / "r.csv").exists()
