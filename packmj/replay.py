@@ -247,9 +247,15 @@ def timeseries_frame(res: ReplayResult) -> pd.DataFrame:
             pct[i] = 100.0 * (t[i] - c.start_s) / c.duration_s
         d["cycle"] = cyc_i
         d["gait_pct"] = pct
-        pos = r.trial.trunk.samples.pos_m
+        ks = r.trial.trunk.samples
         for i, ax in enumerate("xyz"):
-            d[f"trunk_pos_{ax}_m"] = pos[:, i]
+            d[f"trunk_pos_{ax}_m"] = ks.pos_m[:, i]
+        for i, ax in enumerate("wxyz"):
+            d[f"trunk_quat_{ax}"] = ks.quat_wxyz[:, i]
+        for name, arr, unit in (("trunk_acc", ks.acc_mps2, "mps2"), ("trunk_omega", ks.omega_radps, "radps"),
+                                ("trunk_alpha", ks.alpha_radps2, "radps2")):
+            for i, ax in enumerate("xyz"):
+                d[f"{name}_{ax}_{unit}"] = arr[:, i]
         sc = r.sim.columns()
         for ch in CHANNELS + SPLIT_COLUMNS:
             d[f"sim_{ch}"] = sc[ch]
@@ -257,6 +263,9 @@ def timeseries_frame(res: ReplayResult) -> pd.DataFrame:
             mc = r.meas.columns() if r.meas is not None else {}
             for ch in CHANNELS:
                 d[f"meas_{ch}"] = mc.get(ch, np.full(len(t), np.nan))
+            nan = np.full(len(t), np.nan)
+            d["meas_pack_tilt_deg"] = np.degrees(r.meas.tilt_rad) if r.meas is not None else nan
+            d["meas_pack_fit_rms_mm"] = r.meas.fit_rms_m * 1e3 if r.meas is not None else nan
         frames.append(pd.DataFrame(d))
     return pd.concat(frames, ignore_index=True)
 

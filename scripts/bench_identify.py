@@ -1,0 +1,65 @@
+"""Benchmark: identification of the 9 suspension parameters from 12 rig runs (target <= 10 s on 2 cores).
+
+Prints the wall time of rig simulation (12 runs in one batch), harmonic-balance identification (with and
+without the extra-run recommendation), time-domain least squares (12 runs x 10 parameter sets per Jacobian in
+one batch), and the gait fit of two 8-stride virtual-lab trials, with the ratios to the target.
+Run: python scripts/bench_identify.py
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+
+import packmj as pm
+from packmj.identify import gait_series, identify_gait, identify_rig_harmonic, identify_rig_time_domain
+from packmj.markermap import load_marker_map
+from packmj.rig import RigSetup, simulate_rig
+from packmj.synth import CoreTruth, SynthOptions, gait_source, synthesize, write_synth
+from packmj.trial import load_trial
+
+TARGET_S = 10.0
+
+
+def best_of(fn, n=3):
+    best, out = None, None
+    for _ in range(n):
+        t0 = time.perf_counter()
+        out = fn()
+        dt = time.perf_counter() - t0
+        best = dt if best is None else min(best, dt)
+    return best, out
+
+
+def main():
+    pack = pm.default_pack()
+    t_sim, clean = best_of(lambda: simulate_rig(pack))
+    noisy = simulate_rig(pack, setup=RigSetup(noise=0.01, seed=1))
+    print(f"rig simulation, 12 runs (4 recorded periods each, 500 Hz): {t_sim:.3f} s")
+    t_hb, hb = best_of(lambda: identify_rig_harmonic(clean))
+    print(f"harmonic balance, noise-free (nothing poorly determined): {t_hb:.2f} s; /target = {t_hb / TARGET_S:.2f}")
+    t_hbn, hbn = best_of(lambda: identify_rig_harmonic(noisy))
+    print(f"harmonic balance, 1 % noise, with the extra-run recommendation ({len(hbn.poorly_determined)} poorly "
+          f"determined): {t_hbn:.2f} s; /target = {t_hbn / TARGET_S:.2f}")
+    t_td, td = best_of(lambda: identify_rig_time_domain(noisy, start=hbn), n=1)
+    print(f"time-domain least squares from it, 1 % noise ({td.info['evaluations']} evaluations): {t_td:.2f} s; "
+          f"/target = {t_td / TARGET_S:.2f}")
+    with tempfile.TemporaryDirectory() as d:
+        series = []
+        for k, (v, f) in enumerate(((1.4, 1.9), (1.6, 2.0))):
+            trunk, ev, start = gait_source(pm.WalkingGait(speed_mps=v, step_frequency_hz=f), n_cycles=8)
+            st = synthesize(trunk, ev, CoreTruth(pack), SynthOptions(seed=k), record_from_s=start)
+            (Path(d) / str(k)).mkdir()
+            p = write_synth(st, Path(d) / str(k))
+            pk = pm.load_pack(p["pack"])
+            series.append(gait_series(load_trial(p["c3d"], load_marker_map(p["markers"]), pack=pk), pk))
+        base = pack.with_suspension(a=(3500.0, 5e3, 5e4), b=(80.0, 10.0, 1.0), c=(0.5, 0.01, 0.0005))
+        t_g, _ = best_of(lambda: identify_gait(series, base), n=1)
+        print(f"gait fit, 2 trials x 8 strides (forward selection): {t_g:.2f} s")
+        t_j, _ = best_of(lambda: identify_gait(series, base, rig=noisy, select=False), n=1)
+        print(f"joint rig + gait fit, all 9 free: {t_j:.2f} s")
+
+
+if __name__ == "__main__":
+    main()
