@@ -162,7 +162,7 @@ def test_in_vivo_fit_recovers_what_it_can_determine(gait_set):
 def test_joint_fit_beats_either_alone_on_a_held_out_trial(gait_set):
     """Rig data of a modest test (4 runs, 2 % noise) and two gait trials; on a third, held-out trial the joint
     fit predicts the pack's slide closer to the truth model's prediction (same measured trunk: the parameter
-    error alone) than the rig-only and the gait-only fits (measured 0.09 / 0.16 / 0.17 mm RMS)."""
+    error alone) than the rig-only and the gait-only fits (measured 0.027 / 0.16 / 0.21 mm RMS)."""
     train, held = gait_set
     rig = simulate_rig(TRUTH, [(1.0, 0.02), (2.0, 0.02), (3.0, 0.01), (4.0, 0.008)], RigSetup(noise=0.02, seed=0))
     fits = {"rig": identify_rig_harmonic(rig, base=BASE), "gait": identify_gait(train, BASE),
