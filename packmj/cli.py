@@ -221,6 +221,10 @@ def cmd_rig_simulate(args) -> int:
             raise PackmjError(f"--tissue {args.tissue!r}: expected K_N_PER_M,C_NS_PER_M,MASS_KG") from None
         tissue = Tissue(k, c, mc)
     runs = _parse_runs(args.runs) if args.runs else default_runs()
+    if args.periods < 2:
+        raise PackmjError(f"--periods {args.periods}: expected at least 2 recorded periods")
+    if Path(args.out).suffix.lower() not in (".csv", ".parquet"):
+        raise PackmjError(f"--out {args.out}: expected a .csv or .parquet file name")
     data = simulate_rig(pack, runs, RigSetup(tissue=tissue, sample_rate_hz=args.rate, noise=args.noise,
                                              seed=args.seed, record_periods=args.periods))
     write_rig_data(data, out)
@@ -243,7 +247,7 @@ def cmd_identify_rig(args) -> int:
     hb = identify_rig_harmonic(data, base=base, fix=fix)
     td = identify_rig_time_domain(data, start=hb, fix=fix)
     fit, other = (hb, td) if args.method == "harmonic" else (td, hb)
-    paths = write_fit(fit, args.out, comparison=other)
+    paths = write_fit(fit, args.out, comparison=other, inputs=[args.rigdata] + ([args.pack] if args.pack else []))
     print(report_text(fit, comparison=other))
     print(f"wrote {', '.join(str(p) for p in paths.values())}")
     return 0
@@ -272,7 +276,8 @@ def cmd_identify_gait(args) -> int:
         raise PackmjError("a trial is given twice; each trial counts once")
     series = [gait_series(load_trial(t, mm, pack=pack, grf=grf_of.get(t)), pack) for t in args.trials]
     fit = identify_gait(series, pack, fix=fix, rig=rig, select=not args.no_select)
-    paths = write_fit(fit, args.out)
+    paths = write_fit(fit, args.out, inputs=list(args.trials) + [args.pack] + ([args.with_rig] if args.with_rig else [])
+                      + ([args.markers] if args.markers else []))
     print(report_text(fit))
     print(f"wrote {', '.join(str(p) for p in paths.values())}")
     return 0

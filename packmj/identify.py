@@ -89,6 +89,7 @@ class RunSeries:
     t: np.ndarray = field(repr=False)
     acc_pack_samples: np.ndarray = field(repr=False)
     acc_mannequin_samples: np.ndarray = field(repr=False)
+    sigma_acc_mannequin: float = 0.0
 
     @property
     def omega(self) -> float:
@@ -120,6 +121,13 @@ class RunSeries:
         return out
 
 
+def _noise_sd(x: np.ndarray) -> float:
+    """White-noise SD of a smooth signal from its second differences (the signal's part is negligible at the
+    sample rate): var(d2) = 6 sigma^2."""
+    d2 = np.diff(x, 2)
+    return float(np.median(np.abs(d2 - np.median(d2))) * 1.4826 / math.sqrt(6.0))
+
+
 def rig_series(data: RigData, *, k_max: int = K_MAX) -> list[RunSeries]:
     """Fourier series of every run; refuses non-periodic runs (the two halves of the record disagree)."""
     out = []
@@ -146,6 +154,19 @@ def rig_series(data: RigData, *, k_max: int = K_MAX) -> list[RunSeries]:
             amp.append(np.hypot(c[1], c[2]))
         per = (t[-1] - t[0]) * f
         se = sp * math.sqrt(2.0 / max(half, 1)) * 3.0
+        # a decaying transient: successive periods differ more at the start than at the end of the record
+        T = 1.0 / f
+        n_per = int(np.floor((t[-1] - t[0]) * f + 1e-6))
+        if n_per >= 3:
+            ph = t[0] + np.linspace(0.0, T, 64, endpoint=False)
+            d_first = np.interp(ph + T, t, ap) - np.interp(ph, t, ap)
+            d_last = np.interp(ph + (n_per - 1) * T - 1e-9, t, ap) - np.interp(ph + (n_per - 2) * T, t, ap)
+            r_first, r_last = float(np.sqrt(np.mean(d_first ** 2))), float(np.sqrt(np.mean(d_last ** 2)))
+            floor = 3.0 * math.sqrt(2.0) * _noise_sd(ap) + 1e-6 * float(np.std(ap))
+            if r_first > 2.0 * r_last + floor:
+                raise PackmjError(f"{name}: run {rid} ({f:g} Hz): not periodic: successive periods differ by "
+                                  f"{r_first:.3g} m/s^2 RMS at the start of the record and {r_last:.3g} at its end "
+                                  "(a decaying transient); record the steady state only")
         if abs(amp[0] - amp[1]) > 0.02 * max(amp) + se or per < 1.9:
             raise PackmjError(f"{name}: run {rid} ({f:g} Hz): not periodic: the pack acceleration's fundamental is "
                               f"{amp[0]:.3g} m/s^2 in the first half of the record and {amp[1]:.3g} in the second; "
@@ -160,7 +181,8 @@ def rig_series(data: RigData, *, k_max: int = K_MAX) -> list[RunSeries]:
             keep = amps > 1e-12 * max(amps.max(), 1e-300)
         keep[0] = True
         out.append(RunSeries(run=rid, f_hz=f, amp_m=A, K=K, acc_pack=cp, acc_rel=crel, sigma_acc_pack=sp,
-                             keep=keep, n_samples=len(t), t=t, acc_pack_samples=ap, acc_mannequin_samples=am))
+                             keep=keep, n_samples=len(t), t=t, acc_pack_samples=ap, acc_mannequin_samples=am,
+                             sigma_acc_mannequin=sm))
     return out
 
 
@@ -267,8 +289,27 @@ class _RigHB:
             self.P.append(np.stack(cols))                       # (2K'+1, N_PHASE): grid -> coefficients
             sigF = mass_kg * s.sigma_acc_pack * math.sqrt(2.0 / s.n_samples)
             self.sig.append(sigF)
-        floor = 1e-9 * max(self.m * np.max(np.abs(s.acc_pack[1:])) for s in series)
-        self.w = [1.0 / max(sg, floor) for sg in self.sig]
+        self.floor = 1e-9 * max(self.m * np.max(np.abs(s.acc_pack[1:])) for s in series)
+        self.w = [1.0 / max(sg, self.floor) for sg in self.sig]
+        self.ks = [[0] + [k for k in range(1, s.K + 1) if s.keep[k - 1]] for s in series]
+
+    def set_noise_weights(self, theta: np.ndarray, u_dc: np.ndarray) -> None:
+        """Per-equation weights from the noise propagated through the law (errors in variables, linearised):
+        the k-th harmonic's residual moves by m dp_k + Z_k (dp_k - dm_k) with Z_k = c1 - K/(k w)^2 + i b_eff/(k w)
+        (K: tangent stiffness at the run's offset); dp, dm the accelerometers' coefficient noise."""
+        a1, a2, a3, b1, _, _, c1, _, _ = theta
+        self.w = []
+        for s, ks, ud0 in zip(self.series, self.ks, u_dc):
+            c = math.sqrt(2.0 / s.n_samples)
+            sp, sm = s.sigma_acc_pack * c, s.sigma_acc_mannequin * c
+            rows = [(self.m + c1) * sp / math.sqrt(2.0)]  # k = 0 (the offset is an unknown)
+            Kt = a1 + 2 * a2 * abs(ud0) + 3 * a3 * ud0 * ud0
+            for k in ks[1:]:
+                kw = k * s.omega
+                Z = complex(c1 - Kt / kw ** 2, b1 / kw)
+                sd = math.sqrt(abs(self.m + Z) ** 2 * sp ** 2 + abs(Z) ** 2 * sm ** 2)
+                rows += [sd, sd]
+            self.w.append(1.0 / np.maximum(np.array(rows), self.floor)[:, None])
 
     def system(self, u_dc: np.ndarray):
         """(A, b, dA/du_dc blocks): equations A theta = b."""
@@ -319,10 +360,23 @@ def identify_rig_harmonic(data: RigData, *, base: Pack | None = None, fix=(), k_
         raise PackmjError(f"{data.source}: {len(series)} run(s) at {len(freqs)} frequency(ies): too few to identify 9 "
                           "parameters; expected at least 3 runs at 2 or more frequencies (e.g. 6 frequencies x 2 "
                           "amplitudes)")
+    if fix and base is None:
+        raise PackmjError("--fix needs the values to hold the fixed parameters at: give a base pack (--pack)")
     base_pack = base or _base_pack_from_meta(data)
+    if abs(base_pack.mass_kg - m) > 1e-6 * m:
+        raise PackmjError(f"{data.source}: the rig's pack weighed {m:g} kg but the base pack says "
+                          f"{base_pack.mass_kg:g} kg; a suspension fitted with one mass does not belong to the other")
     base_th = theta_of(base_pack.suspension)
     free = np.array([n not in fix for n in PARAM_NAMES])
+    if not free.any():
+        raise PackmjError("every parameter is fixed (--fix); nothing to identify")
     hb = _RigHB(series, m, g)
+    n_eq = sum(2 * len(k) - 1 for k in hb.ks)
+    n_unk = int(free.sum()) + len(series)
+    if n_eq < n_unk + max(5, n_unk // 2):
+        raise PackmjError(f"{data.source}: {n_eq} harmonic-balance equations for {n_unk} unknowns ({int(free.sum())} "
+                          f"parameters + {len(series)} run offsets): too few to identify; add runs (other "
+                          "frequencies and amplitudes) or lower the noise so that more harmonics stand out")
     # start: linear law (a1, b1, c1) on the oscillating part with u_dc = 0, then u_dc = -m g / a1
     lin = free & np.isin(np.arange(9), [0, 3, 6])
     th0, _ = hb.solve_theta(np.zeros(len(series)), lin, np.where(lin, 0.0, 0.0))
@@ -334,6 +388,11 @@ def identify_rig_harmonic(data: RigData, *, base: Pack | None = None, fix=(), k_
 
     sol = least_squares(vp, u0, x_scale=np.full(len(series), 0.01), xtol=1e-14, ftol=1e-14, gtol=1e-14,
                         max_nfev=200)
+    if any(s.sigma_acc_pack > 0 for s in series):  # second pass: noise propagated through the law
+        th1, _ = hb.solve_theta(sol.x, free, np.where(free, 0.0, base_th))
+        hb.set_noise_weights(th1, sol.x)
+        sol = least_squares(vp, sol.x, x_scale=np.full(len(series), 0.01), xtol=1e-14, ftol=1e-14, gtol=1e-14,
+                            max_nfev=200)
     u_dc = sol.x
     theta, r = hb.solve_theta(u_dc, free, np.where(free, 0.0, base_th))
     J = hb.jacobian(theta, u_dc)
@@ -345,6 +404,10 @@ def identify_rig_harmonic(data: RigData, *, base: Pack | None = None, fix=(), k_
     fit = _finish("rig harmonic balance", theta, cov, ~free, base_pack, diag, data.source)
     fit.nuisance = {"u_dc_m": {str(s.run): float(x) for s, x in zip(series, u_dc)}}
     fit.residuals = _rig_residuals(series, theta, u_dc, m, g)
+    if s2 > 10.0 and any(x.sigma_acc_pack > 0 for x in series):
+        fit.warnings.append(f"lack of fit: the residuals are {math.sqrt(s2):.1f}x the propagated sensor noise; the "
+                            "suspension law does not describe these data (e.g. soft tissue on the mannequin, or "
+                            "runs not in steady state): the SDs are scaled up accordingly")
     fit.info.update({"runs": len(series), "equations": int(len(r)), "harmonics_per_run":
                      {str(s.run): int(s.keep.sum()) for s in series}, "residual_variance": s2,
                      "time_s": time.perf_counter() - t0})
@@ -392,16 +455,16 @@ def _rig_residuals(series, theta, u_dc, m, g) -> list[dict]:
 
 
 # ------------------------------------------------------------------------- rig: time-domain (simulation)
-def _rig_forcing(f, A, S, n_per):
+def _rig_forcing(f, A, S, n_per, g=G_MPS2):
     w = 2 * np.pi * np.asarray(f)
     h = 1.0 / (np.asarray(f) * S)
     k = np.arange(2 * n_per * S + 1)
     th = 0.5 * h[:, None] * k[None, :]
-    return -np.asarray(A)[:, None] * w[:, None] ** 2 * np.sin(w[:, None] * th) + G_MPS2, h
+    return -np.asarray(A)[:, None] * w[:, None] ** 2 * np.sin(w[:, None] * th) + g, h
 
 
 def simulate_rig_pack_acc(thetas: np.ndarray, mass_kg: float, f, A, t_samples: list, *, S: int = 256,
-                          settle_s: float = 2.0, x0=None):
+                          settle_s: float = 2.0, x0=None, g: float = G_MPS2):
     """Steady-state pack accelerations at each run's sample times for many parameter sets at once.
 
     thetas (P,9); runs f, A (R,); t_samples: R arrays of record times (t = 0 at a ram zero crossing, rising).
@@ -413,13 +476,13 @@ def simulate_rig_pack_acc(thetas: np.ndarray, mass_kg: float, f, A, t_samples: l
     f = np.asarray(f, float)
     n_rec = [int(math.ceil(ts[-1] * fr)) + 1 for ts, fr in zip(t_samples, f)]
     n_per = int(max(3, math.ceil(settle_s * f.max()))) + max(n_rec)
-    A0, h = _rig_forcing(f, A, S, n_per)
+    A0, h = _rig_forcing(f, A, S, n_per, g)
     th = np.repeat(thetas, R, axis=0)
     A0 = np.tile(A0, (P, 1))
     hh = np.tile(h, P)
     if x0 is None:
         x0 = np.zeros((P * R, 2))
-        x0[:, 0] = -mass_kg * G_MPS2 / np.maximum(th[:, 0], 1.0)
+        x0[:, 0] = -mass_kg * g / np.maximum(th[:, 0], 1.0)
     run = integrate(th, mass_kg, A0, 0.0, hh, x0, where="rig fit")
     out = [[None] * R for _ in range(P)]
     udc = np.zeros((P, R))
@@ -442,18 +505,20 @@ def identify_rig_time_domain(data: RigData, *, start: FitResult | None = None, f
     start = start or identify_rig_harmonic(data, fix=fix)
     series = rig_series(data)
     m = data.pack_mass_kg
+    g_rig = float(data.meta.get("g_mps2", G_MPS2))
     f = np.array([s.f_hz for s in series])
-    A = np.array([s.amp_m for s in series])
     # record times relative to a rising zero crossing of the ram (the simulator's phase); from the ram channel
-    ts, meas, sig = [], [], []
+    ts, meas, sig, A = [], [], [], []
     for (rid, fr, amp, g), s in zip(data.runs(), series):
         t = g["time_s"].to_numpy()
         X = _harmonic_basis(t, s.omega, 1)
         c, *_ = np.linalg.lstsq(X, g["ram_disp_m"].to_numpy(), rcond=None)
         phase = math.atan2(c[1], c[2]) % (2 * math.pi)  # ram = amp sin(w t + phase), phase in [0, 2 pi)
+        A.append(float(np.hypot(c[1], c[2])))             # the measured ram amplitude
         ts.append(t + phase / s.omega)
         meas.append(g["acc_pack_mps2"].to_numpy())
         sig.append(max(s.sigma_acc_pack, 1e-9 * np.ptp(meas[-1])))
+    A = np.array(A)
     free = ~start.held & np.array([n not in fix for n in PARAM_NAMES])
     base = start.theta.copy()
     scale = np.where(base[free] != 0, np.abs(base[free]), THETA_SCALE[free])
@@ -464,7 +529,7 @@ def identify_rig_time_domain(data: RigData, *, start: FitResult | None = None, f
         return th
 
     def resid_many(xs):
-        sims, _ = simulate_rig_pack_acc(thetas_of(xs), m, f, A, ts)
+        sims, _ = simulate_rig_pack_acc(thetas_of(xs), m, f, A, ts, g=g_rig)
         return [np.concatenate([(sp - mp) / sg for sp, mp, sg in zip(sims_p, meas, sig)]) for sims_p in sims]
 
     cache = {}
@@ -486,6 +551,7 @@ def identify_rig_time_domain(data: RigData, *, start: FitResult | None = None, f
     x0 = np.clip(base[free] / scale, lo + 1e-12, hi)
     sol = least_squares(fun, x0, jac=jac, bounds=(lo, hi), x_scale=1.0, max_nfev=max_nfev, xtol=1e-10, ftol=1e-12)
     theta = thetas_of([sol.x])[0]
+    stopped = sol.status == 0
     J = sol.jac / scale
     cov_f, s2 = _covariance(J, sol.fun, int(free.sum()), scale)
     cov = np.zeros((9, 9))
@@ -493,11 +559,13 @@ def identify_rig_time_domain(data: RigData, *, start: FitResult | None = None, f
     diag = _diagnose(J, theta, cov, free)
     fit = _finish("rig time-domain least squares", theta, cov, ~free, start.pack or _base_pack_from_meta(data), diag,
                   data.source)
-    sims, _ = simulate_rig_pack_acc(theta[None], m, f, A, ts)
+    sims, _ = simulate_rig_pack_acc(theta[None], m, f, A, ts, g=g_rig)
     fit.residuals = [{"run": str(s.run), "frequency_hz": s.f_hz, "amplitude_m": s.amp_m,
                       "rms_acc_pack_mps2": float(np.sqrt(np.mean((sp - mp) ** 2))),
                       "nrmse": float(np.sqrt(np.mean((sp - mp) ** 2)) / np.ptp(mp))}
                      for s, sp, mp in zip(series, sims[0], meas)]
+    if stopped:
+        fit.warnings.append(f"time-domain fit stopped after {sol.nfev} evaluations before converging")
     fit.info.update({"runs": len(series), "evaluations": int(sol.nfev), "status": sol.message,
                      "residual_variance": s2, "time_s": time.perf_counter() - t0})
     return fit
@@ -572,6 +640,8 @@ def _cov_unit(J, scale):
 # ----------------------------------------------------------------------------------------- gait (in vivo)
 #: Residuals start this long after the first sample (the simulation starts from the measured, noisy state).
 BURN_IN_S = 1.0
+#: Assumed uncertainty (1 SD) of a held parameter's value, relative to itself (for the systematic covariance).
+HELD_REL_SD = 0.5
 #: Most fit passes of identify_gait (each holds the parameters the previous one could not determine).
 MAX_PASSES = 5
 #: Integration step for gait fits (the trunk sample interval is divided down to at most this), s.
@@ -630,6 +700,19 @@ def simulate_gait(thetas: np.ndarray, gs: GaitSeries) -> tuple[np.ndarray, np.nd
     return run.u_m[:, :: gs.n_sub], run.F_s_N[:, :: gs.n_sub]
 
 
+def _correlation_time(x: np.ndarray, max_lag: int = 200) -> float:
+    """Integrated autocorrelation time of a residual series, in samples (1 for white noise)."""
+    x = x - x.mean()
+    v = float(x @ x)
+    n = len(x)
+    if v <= 0 or n < 10:
+        return 1.0
+    ac = np.correlate(x, x, mode="full")[n - 1: n - 1 + min(n, max_lag)] / v
+    cut = np.flatnonzero(ac < 0.05)
+    m = int(cut[0]) if cut.size else len(ac)
+    return max(1.0, 1.0 + 2.0 * float(np.sum(ac[1:m])))
+
+
 class _GaitResiduals:
     """Stacked gait residuals (u and F_py, each divided by its SD per trial) for many parameter sets."""
 
@@ -648,7 +731,7 @@ class _GaitResiduals:
         r = np.hstack(out)
         return np.where(np.isfinite(r), r, 1e6)  # a diverged trial: a huge residual, never a silent fit
 
-    def correlation_time(self, r: np.ndarray) -> float:
+    def correlation_time(self, r: np.ndarray) -> float:  # noqa: D401
         """Integrated autocorrelation time (samples) of the gait residuals, the largest over trials and channels:
         filtered marker data and model error make neighbouring residuals alike, so the samples count as
         N / tau independent ones (covariance and likelihood ratios are scaled by tau)."""
@@ -668,13 +751,17 @@ class _GaitResiduals:
                 taus.append(1.0 + 2.0 * float(np.sum(ac[1:m])))
         return max(taus)
 
-    def reweight(self, theta):
-        """Per trial and channel SD = the RMS residual at theta (maximum-likelihood weights)."""
+    def reweight(self, theta, *, effective: bool = False):
+        """Per trial and channel SD = the RMS residual at theta (maximum-likelihood weights). With
+        ``effective``, each SD is also multiplied by sqrt(tau), tau the residuals' integrated correlation time,
+        so that N correlated samples weigh as N / tau independent ones (used when stacked with rig rows)."""
         su, sf = [], []
         for gs in self.series:
             u, F = simulate_gait(theta[None], gs)
-            su.append(max(float(np.sqrt(np.mean((u[0, gs.use] - gs.u_meas[gs.use]) ** 2))), 1e-7))
-            sf.append(max(float(np.sqrt(np.mean((F[0, gs.use] - gs.F_meas[gs.use]) ** 2))), 1e-5))
+            for out, e, floor in ((su, u[0, gs.use] - gs.u_meas[gs.use], 1e-7),
+                                  (sf, F[0, gs.use] - gs.F_meas[gs.use], 1e-5)):
+                sd = max(float(np.sqrt(np.mean(e ** 2))), floor)
+                out.append(sd * math.sqrt(_correlation_time(e)) if effective else sd)
         self.sig_u, self.sig_F = su, sf
 
 
@@ -749,8 +836,11 @@ def identify_gait(series: list[GaitSeries], base: Pack, *, fix=(), rig: RigData 
     gr = _GaitResiduals(series)
     rig_fit = None
     theta = base_th.copy()
-    hold, hold_what = base_th, "the base pack's values"
+    hold, hold_what = base_th.copy(), "the base pack's values"
     if rig is not None:
+        if abs(rig.pack_mass_kg - base.mass_kg) > 1e-6 * base.mass_kg:
+            raise PackmjError(f"{rig.source}: the rig's pack weighed {rig.pack_mass_kg:g} kg but the gait trials' pack "
+                              f"is {base.mass_kg:g} kg; a joint fit needs the same pack")
         rig_fit = identify_rig_harmonic(rig, base=base, fix=fix)
         theta = np.where(allowed, rig_fit.theta, base_th)
         hold, hold_what = theta.copy(), "the rig-only estimates"
@@ -760,19 +850,27 @@ def identify_gait(series: list[GaitSeries], base: Pack, *, fix=(), rig: RigData 
     if not select:
         core = allowed.copy()
     if not core.any():
-        raise PackmjError("gait identification: every parameter is fixed; nothing to fit")
+        core = allowed & np.isin(np.arange(9), [0, 3, 6])
+    if not core.any():
+        core = allowed.copy()
+    if not core.any():
+        raise PackmjError("gait identification: every parameter is fixed (--fix); nothing to fit")
     method = "joint rig + gait" if rig is not None else "gait (in vivo)"
     u_dc = None if rig_fit is None else np.array(list(rig_fit.nuisance["u_dc_m"].values()))
 
     def run(free, th0, u_dc):
-        extra = _rig_block(rig, rig_fit, free, th0, u_dc=u_dc) if rig is not None else None
+        extra = _rig_block(rig, rig_fit, free, np.where(free, th0, hold), u_dc=u_dc) if rig is not None else None
         sol, th, scale = _fit_nonlinear(gr, np.where(free, th0, hold), free, extra=extra)
         nn = len(sol.x) - int(free.sum())
         J = sol.jac.copy()
         J[:, : free.sum()] /= scale
-        cov_f, s2 = _covariance(J, sol.fun, int(free.sum()), _scales(th, free, nn))
-        tau = gr.correlation_time(sol.fun)
-        cov_f = cov_f * tau
+        if rig is not None:  # known weights (rig rows and effective gait rows at unit variance)
+            cov_f = _cov_unit(J, _scales(th, free, nn))[0][: free.sum(), : free.sum()]
+            s2, tau = float(sol.fun @ sol.fun) / max(1, len(sol.fun) - J.shape[1]), 1.0
+        else:
+            cov_f, s2 = _covariance(J, sol.fun, int(free.sum()), _scales(th, free, nn))
+            tau = gr.correlation_time(sol.fun)
+            cov_f = cov_f * tau
         cov = np.zeros((9, 9))
         cov[np.ix_(free, free)] = cov_f
         diag = _diagnose(J, th, cov, free)
@@ -782,7 +880,7 @@ def identify_gait(series: list[GaitSeries], base: Pack, *, fix=(), rig: RigData 
                 "u_dc": None if extra is None else extra[4](sol.x)}
 
     cur = run(core, theta, u_dc)
-    gr.reweight(cur["theta"])
+    gr.reweight(cur["theta"], effective=rig is not None)
     cur = run(core, cur["theta"], cur["u_dc"])
     tried = []
     for _ in range(MAX_PASSES):
@@ -814,6 +912,28 @@ def identify_gait(series: list[GaitSeries], base: Pack, *, fix=(), rig: RigData 
         cur = best[1]
     theta, cov, free = cur["theta"], cur["cov"], cur["free"]
     theta = np.where(free, theta, hold)
+    sens = {}
+    held_idx = [i for i in np.flatnonzero(~free & allowed)]
+    if held_idx and free.any():
+        # the free estimates are conditional on the held values: move each held value by HELD_REL_SD of itself
+        # (its assumed uncertainty), refit, and add the shifts of the free ones as a systematic covariance
+        for i in held_idx:
+            d = HELD_REL_SD * (abs(hold[i]) if hold[i] != 0 else THETA_SCALE[i])
+            th_h = theta.copy()
+            th_h[i] = max(hold[i] + d, LOWER[i]) if LOWER[i] > -np.inf else hold[i] + d
+            saved = hold[i]
+            hold[i] = th_h[i]
+            alt = run(free, th_h, cur["u_dc"])
+            hold[i] = saved
+            shift = np.where(free, alt["theta"] - theta, 0.0)
+            cov = cov + np.outer(shift, shift)
+            sens[PARAM_NAMES[i]] = {PARAM_NAMES[j]: float(shift[j] / theta[j]) if theta[j] else None
+                                    for j in np.flatnonzero(free)}
+        sd = np.sqrt(np.clip(np.diag(cov), 0, None))
+        newly = [PARAM_NAMES[j] for j in np.flatnonzero(free) if sd[j] > POOR_REL_SD * abs(theta[j])]
+        cur["diag"]["poorly_determined"] = sorted(set(cur["diag"]["poorly_determined"]) | set(newly),
+                                                  key=PARAM_NAMES.index)
+        cur["diag"]["held_sensitivity"] = sens
     fit = _finish(method, theta, cov, ~free, base, cur["diag"], ", ".join(s.name for s in series))
     fit.diagnosis["selection"] = tried
     held_names = [PARAM_NAMES[i] for i in np.flatnonzero(~free) if PARAM_NAMES[i] not in fix]
@@ -891,7 +1011,7 @@ def report_text(fit: FitResult, *, comparison: FitResult | None = None) -> str:
         status = "held" if p["held"] else ("determined" if p["determined"] else "POORLY DETERMINED")
         rel = "" if not math.isfinite(p["rel_sd"]) else f"{100 * p['rel_sd']:.1f} %"
         extra = f"{cmp[n]['value']:>16.6g} ± {cmp[n]['sd']:.2g}" if comparison else ""
-        lines.append(f"  {n:<6}{p['value']:>14.6g}{p['sd']:>12.3g}{rel:>9}  {p['unit']:<14} {status}{extra}")
+        lines.append(f"  {n:<6}{p['value']:>14.6g}{p['sd']:>12.3g}{rel:>10}  {p['unit']:<14} {status:<18}{extra}")
     for wd in fit.diagnosis.get("weakest_directions", [])[:2]:
         combo = " ".join(f"{v:+.2f} {k}" for k, v in wd["combination"].items())
         lines.append(f"  weak direction (relative singular value {wd['singular_value']:.1e}): {combo}")
@@ -912,7 +1032,7 @@ def report_text(fit: FitResult, *, comparison: FitResult | None = None) -> str:
     return "\n".join(lines)
 
 
-def write_fit(fit: FitResult, out_toml, *, comparison: FitResult | None = None) -> dict:
+def write_fit(fit: FitResult, out_toml, *, comparison: FitResult | None = None, inputs=()) -> dict:
     """PARAMS.toml (a pack file simulate/replay accept), PARAMS.json and PARAMS.txt (the fit report), all or
     nothing. Refused when the estimate is not a valid suspension (the report says why)."""
     import json
@@ -922,6 +1042,13 @@ def write_fit(fit: FitResult, out_toml, *, comparison: FitResult | None = None) 
     from .response import write_all_atomic
 
     out = Path(out_toml)
+    if out.suffix.lower() != ".toml":
+        raise PackmjError(f"{out}: the identified pack is written as PARAMS.toml (with PARAMS.json and PARAMS.txt "
+                          "beside it); expected a .toml name")
+    for p in inputs:
+        for q in (out, out.with_suffix(".json"), out.with_suffix(".txt")):
+            if Path(p).resolve() == q.resolve():
+                raise PackmjError(f"{q}: would overwrite the input {p}; choose another --out")
     if fit.pack is None:
         raise PackmjError(f"{out}: not written: {fit.warnings[0]}")
     rep = fit.report()

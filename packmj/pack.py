@@ -141,7 +141,12 @@ class Pack:
             return 0.0
         hi = abs(target) / self.suspension.a[0] * 1.01 + 1e-12
         s = math.copysign(1.0, target)
-        return brentq(lambda u: self.suspension.elastic_N(u) - target, 0.0, s * hi, xtol=1e-16, rtol=1e-15)
+        f = lambda u: self.suspension.elastic_N(u) - target  # noqa: E731
+        for _ in range(200):  # a2 < 0 softens: widen the bracket until it holds the root
+            if f(s * hi) * s >= 0:
+                break
+            hi *= 2.0
+        return brentq(f, 0.0, s * hi, xtol=1e-16, rtol=1e-15)
 
 
 def solve_u_ddot(R_N: float, M_kg: float, c2: float, c3: float) -> float:

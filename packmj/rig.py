@@ -67,6 +67,7 @@ class RigSetup:
     steps_per_period: int = 256
     noise: float = 0.0                   # sensor noise SD, fraction of each channel's RMS (AC) value
     seed: int = 0
+    allow_transient: bool = False        # record even if not yet periodic (to test the identification's checks)
 
 
 @dataclass(frozen=True)
@@ -99,12 +100,21 @@ def simulate_rig(pack: Pack, runs=None, setup: RigSetup = RigSetup()) -> RigData
     for f, a in runs:
         if not (0.05 <= f <= 50.0) or not (0.0 < a <= 0.2):
             raise PackmjError(f"rig run {f} Hz, {a} m: expected 0.05-50 Hz and 0-0.2 m")
+        peak_g = a * (2 * math.pi * f) ** 2 / G_MPS2
+        if peak_g > 1.0:
+            raise PackmjError(f"rig run {f:g} Hz, {a * 1e3:g} mm: peak ram acceleration {peak_g:.2f} g; above 1 g the "
+                              "pack would lift off its suspension (the model has no lift-off): lower the amplitude")
+    if setup.record_periods < 2:
+        raise PackmjError(f"rig: {setup.record_periods} recorded period(s); expected at least 2 (identification "
+                          "needs whole periods of the steady state)")
+    if not setup.mannequin_mass_kg > 0:
+        raise PackmjError(f"rig: mannequin mass {setup.mannequin_mass_kg} kg: expected > 0")
     f = np.array([r[0] for r in runs])
     A = np.array([r[1] for r in runs])
     w = 2 * np.pi * f
     T = 1.0 / f
     S = setup.steps_per_period
-    n_per = int(max(4, math.ceil(setup.settle_s * f.max()))) + setup.record_periods
+    n_per = int(max(0 if setup.allow_transient else 4, math.ceil(setup.settle_s * f.max()))) + setup.record_periods
     h = T / S
     k = np.arange(2 * n_per * S + 1)
     t_half = 0.5 * h[:, None] * k[None, :]
@@ -114,7 +124,9 @@ def simulate_rig(pack: Pack, runs=None, setup: RigSetup = RigSetup()) -> RigData
     B = len(runs)
     th = np.tile(theta_of(pack.suspension), (B, 1))
     u0 = pack.static_sag_m()
-    x0 = np.tile([u0, 0.0] + ([-m * G_MPS2 / setup.tissue.k_N_per_m, 0.0] if setup.tissue else []), (B, 1))
+    # static start: the tissue carries the pack and the contact mass
+    w0 = -(m + setup.tissue.mass_kg) * G_MPS2 / setup.tissue.k_N_per_m if setup.tissue else 0.0
+    x0 = np.tile([u0, 0.0] + ([w0, 0.0] if setup.tissue else []), (B, 1))
     run = integrate(th, m, A0, 0.0, h, x0, tissue=setup.tissue, where="rig")
     if run.diverged.any():
         i = int(np.flatnonzero(run.diverged)[0])
@@ -122,12 +134,18 @@ def simulate_rig(pack: Pack, runs=None, setup: RigSetup = RigSetup()) -> RigData
     # periodicity: state at the start of the last two periods
     i1, i0 = (n_per - setup.record_periods) * S, (n_per - setup.record_periods - 1) * S
     drift = np.abs(run.u_m[:, i1] - run.u_m[:, i0])
+    scale = np.maximum(np.ptp(run.u_m[:, i1:], axis=1), 1e-6)
+    if np.any(drift > 1e-4 * scale) and not setup.allow_transient:
+        r = int(np.argmax(drift / scale))
+        raise PackmjError(f"rig run {f[r]:g} Hz, {A[r] * 1e3:g} mm: not periodic after {setup.settle_s:g} s of settling "
+                          f"(period-to-period drift {drift[r] * 1e3:.3g} mm); the rig is too lightly damped: increase "
+                          "the settling time")
     mc = setup.tissue.mass_kg if setup.tissue else 0.0
     rng = np.random.default_rng(setup.seed)
     rows = []
     for r in range(B):
         t_grid = run.t_s[r]
-        n_rec = int(round(setup.record_periods * T[r] * setup.sample_rate_hz))
+        n_rec = int(math.ceil(setup.record_periods * T[r] * setup.sample_rate_hz - 1e-9))
         ts = t_grid[i1] + np.arange(n_rec) / setup.sample_rate_hz
         ym = A[r] * np.sin(w[r] * ts)
         a_m = -A[r] * w[r] ** 2 * np.sin(w[r] * ts)
@@ -158,6 +176,8 @@ def _toml_value(v) -> str:
 def write_rig_data(data: RigData, path: str | Path) -> None:
     """CSV (header + rows, floats with 12 significant digits) or Parquet (header in the schema metadata)."""
     path = Path(path)
+    if path.suffix.lower() not in (".csv", ".parquet"):
+        raise PackmjError(f"{path}: rig data is written as .csv or .parquet; got {path.suffix!r}")
     header = "".join(f"# {k} = {_toml_value(v)}\n" for k, v in data.meta.items())
     if path.suffix.lower() == ".parquet":
         import pyarrow as pa
@@ -219,14 +239,16 @@ def read_rig_data(path: str | Path) -> RigData:
     for key in ("pack_mass_kg", "pack_inertia_kgm2", "pack_com_offset_m", "mannequin_mass_kg", "g_mps2"):
         if key not in meta:
             raise PackmjError(f"{name}: header key {key!r} missing (# {key} = ...)")
-    if not (isinstance(meta["pack_mass_kg"], (int, float)) and meta["pack_mass_kg"] > 0):
-        raise PackmjError(f"{name}: pack_mass_kg = {meta['pack_mass_kg']!r}: expected a mass > 0 kg")
+    for key, lo, hi in (("pack_mass_kg", 0.0, 500.0), ("mannequin_mass_kg", 0.0, 1000.0), ("g_mps2", 0.0, 30.0)):
+        v = meta[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo < v < hi:
+            raise PackmjError(f"{name}: header {key} = {v!r}: expected a number between {lo:g} and {hi:g}")
     for c in RIG_COLUMNS[1:]:
         v = pd.to_numeric(df[c], errors="coerce").to_numpy(dtype=float)
         bad = ~np.isfinite(v)
         if bad.any():
             i = int(np.argmax(bad))
-            raise PackmjError(f"{name}: column {c!r}, data row {i + 1}: {df[c].iloc[i]!r} is not a finite number")
+            raise PackmjError(f"{name}: column {c!r}, data row {i + 1}: {str(df[c].iloc[i])!r} is not a finite number")
         df[c] = v
     if len(df) == 0:
         raise PackmjError(f"{name}: no data rows")

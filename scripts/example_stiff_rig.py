@@ -33,6 +33,12 @@ W1 = ROOT.parent / "shared" / "data" / "gait" / "opensim_gait2354_subject01_walk
 TISSUE = Tissue(10000.0, 300.0, 1.0)
 
 
+def high_band_ratio(metrics: dict, ks=range(4, 9)) -> float:
+    """sqrt(sum amp_sim^2) / sqrt(sum amp_meas^2) over the stride harmonics ks (robust to single small ones)."""
+    h = {x["k"]: x for x in metrics["harmonics"]}
+    return (sum(h[k]["amp_sim"] ** 2 for k in ks) / sum(h[k]["amp_meas"] ** 2 for k in ks)) ** 0.5
+
+
 def main():
     truth = pm.default_pack()
     src = load_trial(W1 / "subject01_walk1_15s.trc", load_marker_map(ROOT / "examples" / "markers_opensim_gait2354.toml"),
@@ -55,8 +61,10 @@ def main():
                          load_marker_map(p["markers"]))
             m = res.metrics["Fp_y_N"]
             ratios = "  ".join(f"k{h['k']} {h['amplitude_ratio']:.2f}" for h in m["harmonics"])
-            print(f"{name}: nRMSE u {res.metrics['u_m']['nrmse']:.3f}, F_py {m['nrmse']:.3f}; "
-                  f"F_py sim/meas amplitude per stride harmonic: {ratios}")
+            mu = res.metrics["u_m"]
+            print(f"{name}: u mean offset sim - meas {1e3 * (mu['mean_sim'] - mu['mean_meas']):+.1f} mm, "
+                  f"nRMSE u {mu['nrmse']:.3f}, F_py {m['nrmse']:.3f}; high-band (k 4-8) F_py amplitude "
+                  f"sim/meas {high_band_ratio(m):.2f}; per stride harmonic: {ratios}")
 
 
 if __name__ == "__main__":

@@ -83,7 +83,7 @@ def test_rig_file_bad_input(rig_clean, tmp_path, case):
     elif case == "bad_mass":
         p.write_text("\n".join(x if not x.startswith("# pack_mass_kg") else "# pack_mass_kg = -1" for x in head)
                      + "\n" + "\n".join(body) + "\n")
-        expect = "pack_mass_kg = -1"
+        expect = "header pack_mass_kg = -1"
     with pytest.raises(pm.PackmjError, match=expect.replace("(", r"\(").replace(")", r"\)")):
         read_rig_data(p)
 
@@ -113,18 +113,42 @@ def test_noisy_rig_determined_within_10_percent_and_the_rest_flagged(rig_noisy):
         assert fit.diagnosis["recommended_runs"]  # poorly determined ones come with suggested extra runs
 
 
-def test_non_periodic_and_too_few_runs_are_refused(rig_clean):
-    # a run recorded from the start of the transient (no settling)
-    tr = simulate_rig(TRUTH, [(2.0, 0.02), (3.0, 0.01), (4.0, 0.01)], RigSetup(settle_s=0.0, record_periods=4))
-    fr = tr.frame.copy()
-    # replace run 1's pack accelerometer by a signal whose amplitude grows through the record
-    g = fr["run"] == 1
-    fr.loc[g, "acc_pack_mps2"] *= np.linspace(0.6, 1.4, g.sum())
+def test_non_periodic_and_too_few_runs_are_refused(rig_clean, tmp_path):
+    """A run recorded during its transient (no settling) is refused as not periodic, naming the run; two runs
+    are too few; 3 runs with 20 % noise leave fewer harmonic-balance equations than unknowns: refused rather
+    than an exact fit with vanishing SDs."""
+    tr = simulate_rig(TRUTH, [(2.0, 0.02), (3.0, 0.01), (4.0, 0.01)],
+                      RigSetup(settle_s=0.0, record_periods=4, allow_transient=True))
     with pytest.raises(pm.PackmjError, match="run 1 .*not periodic"):
-        identify_rig_harmonic(RigData(frame=fr, meta=tr.meta, source="grow.csv"))
+        identify_rig_harmonic(tr)
     few = RigData(frame=rig_clean.frame[rig_clean.frame["run"].isin([1, 2])], meta=rig_clean.meta, source="few.csv")
     with pytest.raises(pm.PackmjError, match="too few to identify"):
         identify_rig_harmonic(few)
+    sparse = simulate_rig(TRUTH, [(1.0, 0.01), (2.0, 0.01), (3.0, 0.005)], RigSetup(noise=0.2, seed=4, record_periods=3))
+    with pytest.raises(pm.PackmjError, match="equations for 12 unknowns"):
+        identify_rig_harmonic(sparse)
+
+
+def test_identification_refuses_inconsistent_requests(rig_clean, tmp_path):
+    with pytest.raises(pm.PackmjError, match="--fix needs the values"):
+        identify_rig_harmonic(rig_clean, fix=("a3",))
+    heavy = replace(TRUTH, mass_kg=25.0)
+    with pytest.raises(pm.PackmjError, match="weighed 11.5 kg but the base pack says 25 kg"):
+        identify_rig_harmonic(rig_clean, base=heavy)
+    with pytest.raises(pm.PackmjError, match="every parameter is fixed"):
+        identify_rig_harmonic(rig_clean, base=TRUTH, fix=PARAM_NAMES)
+    rig = tmp_path / "rig.csv"
+    write_rig_data(rig_clean, rig)
+    assert main(["identify", "rig", str(rig), "--out", str(tmp_path / "p.json")]) == 2
+    assert main(["identify", "rig", str(rig), "--out", str(tmp_path / "rig.toml"), "--pack", str(rig)]) == 2
+
+
+def test_softening_suspension_simulates_and_identifies():
+    """a2 < 0 (a valid softening spring) must not break the static sag or the rig (the sag bracket widens)."""
+    soft = TRUTH.with_suspension(a=(4500.0, -30000.0, 1e6))
+    assert soft.static_sag_m() < -11.5 * 9.81 / 4500.0  # softer than linear near the sag
+    fit = identify_rig_harmonic(simulate_rig(soft), base=soft)
+    assert np.all(np.abs(fit.theta[:3] - np.array([4500.0, -30000.0, 1e6])) / np.array([4500.0, 3e4, 1e6]) < 0.01)
 
 
 # ------------------------------------------------------------------------------------------------ in vivo
@@ -176,8 +200,9 @@ def test_joint_fit_beats_either_alone_on_a_held_out_trial(gait_set):
 def test_seed_scenario_stiff_rig_misses_the_tissue(tmp_path):
     """The paper's situation (its Figs. 7-11): suspension identified on a stiff rig (no tissue), while in vivo soft
     tissue (10 kN/m, 300 N s/m) sits in series. Replayed on the real treadmill trunk motion, the simulated F_py
-    carries more of the high stride harmonics (k = 6, 7; ~5-6 Hz) than the measured one (ratio > 1.4, measured
-    1.9), and less of the low ones; with the tissue-free truth the same pipeline gives ratios within 25 % of 1."""
+    carries more of the high stride harmonics than the measured one: over k = 4-8 (3-6.5 Hz) the summed
+    amplitude is > 1.25x the measured (measured 1.36x; k = 6 alone 1.86x) and the 2nd is smaller; with the
+    tissue-free truth the same pipeline gives 0.9-1.1x."""
     from packmj.replay import replay
 
     fit = identify_rig_harmonic(simulate_rig(TRUTH, setup=RigSetup(noise=0.01, seed=2)))
@@ -192,10 +217,12 @@ def test_seed_scenario_stiff_rig_misses_the_tissue(tmp_path):
         p = write_synth(st, d)
         res = replay([p["c3d"]], replace(pm.load_pack(p["pack"]), suspension=fit.pack.suspension),
                      load_marker_map(p["markers"]))
-        ratios[name] = {h["k"]: h["amplitude_ratio"] for h in res.metrics["Fp_y_N"]["harmonics"]}
-    assert ratios["tissue"][6] > 1.4 and ratios["tissue"][7] > 1.4, ratios
-    assert ratios["tissue"][2] < 0.95
-    assert all(abs(ratios["none"][k] - 1) < 0.25 for k in (2, 4, 6)), ratios
+        h = {x["k"]: x for x in res.metrics["Fp_y_N"]["harmonics"]}
+        ratios[name] = {"high": (sum(h[k]["amp_sim"] ** 2 for k in range(4, 9))
+                                 / sum(h[k]["amp_meas"] ** 2 for k in range(4, 9))) ** 0.5,
+                        2: h[2]["amplitude_ratio"], 6: h[6]["amplitude_ratio"]}
+    assert ratios["tissue"]["high"] > 1.25 and ratios["tissue"][6] > 1.5 and ratios["tissue"][2] < 0.95, ratios
+    assert 0.9 < ratios["none"]["high"] < 1.1 and 0.95 < ratios["none"][2] < 1.05, ratios
 
 
 # -------------------------------------------------------------------------------------------------- CLI
