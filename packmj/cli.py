@@ -267,14 +267,12 @@ def cmd_identify_gait(args) -> int:
         raise PackmjError(f"{args.pack}: no [pack.markers]: gait identification needs the measured pack motion")
     mm = load_marker_map(args.markers)
     rig = read_rig_data(args.with_rig) if args.with_rig else None
-    grf = list(args.grf or [])
-    trc = [t for t in args.trials if Path(t).suffix.lower() == ".trc"]
-    if len(grf) > len(trc):
-        raise PackmjError(f"{len(grf)} GRF files for {len(trc)} TRC trials; give at most one --grf per TRC trial")
-    grf_of = dict(zip(trc, grf))
+    from .replay import pair_grf
+
+    grf_of = pair_grf(args.trials, args.grf)
     if len({Path(t).resolve() for t in args.trials}) != len(args.trials):
         raise PackmjError("a trial is given twice; each trial counts once")
-    series = [gait_series(load_trial(t, mm, pack=pack, grf=grf_of.get(t)), pack) for t in args.trials]
+    series = [gait_series(load_trial(t, mm, pack=pack, grf=grf_of.get(Path(t))), pack) for t in args.trials]
     fit = identify_gait(series, pack, fix=fix, rig=rig, select=not args.no_select)
     paths = write_fit(fit, args.out, inputs=list(args.trials) + [args.pack] + ([args.with_rig] if args.with_rig else [])
                       + ([args.markers] if args.markers else []))

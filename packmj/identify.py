@@ -38,9 +38,9 @@ import numpy as np
 import scipy.linalg
 from scipy.optimize import least_squares, lsq_linear
 
-from .chain import PARAM_NAMES, PARAM_UNITS, integrate, signed_cubic, theta_of
+from .chain import PARAM_NAMES, PARAM_UNITS, integrate, theta_of
 from .errors import PackmjError
-from .pack import G_MPS2, Pack, Suspension, validate_pack
+from .pack import G_MPS2, Pack, Suspension
 from .rig import MAX_ACCEL_G, RigData
 
 #: Relative SD above which a parameter is reported as poorly determined (10 % at 3 SD).
@@ -604,7 +604,6 @@ def recommend_runs(fit: FitResult, series, m, g, n_best: int = 3) -> list[dict]:
     J0 = _RigHB(series, m, g).jacobian(fit.theta, u_dc)
     J0 = np.hstack([J0[:, :9][:, free], J0[:, 9:]])
     s2 = fit.info.get("residual_variance", 1.0)
-    nf = int(free.sum())
     pidx = [int(np.sum(free[:i])) for i in poor]
     sc = _scales(fit.theta, free, len(u_dc) + 1)
     J0p = np.hstack([J0, np.zeros((J0.shape[0], 1))])
@@ -731,24 +730,16 @@ class _GaitResiduals:
         r = np.hstack(out)
         return np.where(np.isfinite(r), r, 1e6)  # a diverged trial: a huge residual, never a silent fit
 
-    def correlation_time(self, r: np.ndarray) -> float:  # noqa: D401
-        """Integrated autocorrelation time (samples) of the gait residuals, the largest over trials and channels:
-        filtered marker data and model error make neighbouring residuals alike, so the samples count as
-        N / tau independent ones (covariance and likelihood ratios are scaled by tau)."""
+    def correlation_time(self, r: np.ndarray) -> float:
+        """Integrated autocorrelation time (samples) of the gait residuals r (as stacked by __call__), the largest
+        over trials and channels: filtered marker data and model error make neighbouring residuals alike, so
+        the samples count as N / tau independent ones (covariance and likelihood ratios are scaled by tau)."""
         taus, i = [1.0], 0
         for gs in self.series:
             n = int(gs.use.sum())
             for _ in range(2):
-                x = r[i:i + n]
+                taus.append(_correlation_time(r[i:i + n]))
                 i += n
-                x = x - x.mean()
-                v = float(x @ x)
-                if v <= 0 or n < 10:
-                    continue
-                ac = np.correlate(x, x, mode="full")[n - 1: n - 1 + min(n, 200)] / v
-                cut = np.flatnonzero(ac < 0.05)
-                m = int(cut[0]) if cut.size else len(ac)
-                taus.append(1.0 + 2.0 * float(np.sum(ac[1:m])))
         return max(taus)
 
     def reweight(self, theta, *, effective: bool = False):
@@ -1039,7 +1030,7 @@ def write_fit(fit: FitResult, out_toml, *, comparison: FitResult | None = None, 
     from pathlib import Path
 
     from .pack import pack_to_toml
-    from .response import write_all_atomic
+    from .response import json_safe, write_all_atomic
 
     out = Path(out_toml)
     if out.suffix.lower() != ".toml":
@@ -1062,23 +1053,7 @@ def write_fit(fit: FitResult, out_toml, *, comparison: FitResult | None = None, 
     text = report_text(fit, comparison=comparison)
     write_all_atomic({
         paths["pack"]: lambda tmp: Path(tmp).write_text(pack_to_toml(fit.pack, header.rstrip()), encoding="utf-8"),
-        paths["json"]: lambda tmp: Path(tmp).write_text(json.dumps(_json_safe(rep), indent=1), encoding="utf-8"),
+        paths["json"]: lambda tmp: Path(tmp).write_text(json.dumps(json_safe(rep), indent=1), encoding="utf-8"),
         paths["text"]: lambda tmp: Path(tmp).write_text(text + "\n", encoding="utf-8"),
     })
     return paths
-
-
-def _json_safe(o):
-    if isinstance(o, dict):
-        return {str(k): _json_safe(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_json_safe(v) for v in o]
-    if isinstance(o, (float, np.floating)):
-        return float(o) if math.isfinite(o) else None
-    if isinstance(o, (np.integer,)):
-        return int(o)
-    if isinstance(o, np.ndarray):
-        return _json_safe(o.tolist())
-    if isinstance(o, np.bool_):
-        return bool(o)
-    return o

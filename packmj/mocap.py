@@ -889,6 +889,26 @@ def read_trial(path: str | Path, *, units: str | None = None, grf: str | Path | 
     return replace(trial, plates=trial.plates + plates, warnings=tuple(warnings))
 
 
+def gap_runs(valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(starts, ends), inclusive indices, of the runs where ``valid`` (N,) is False."""
+    d = np.diff(np.r_[0, (~np.asarray(valid, dtype=bool)).astype(np.int8), 0])
+    return np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1
+
+
+def fill_gaps(t: np.ndarray, x: np.ndarray, valid: np.ndarray, max_frames: int) -> np.ndarray:
+    """x (N,3) with its interior gaps of at most max_frames filled by a cubic spline through the valid samples;
+    longer gaps and gaps at either end stay NaN."""
+    v = np.asarray(valid, dtype=bool)
+    if v.all() or v.sum() < 4:
+        return x
+    y = np.array(x, dtype=float)
+    spline = CubicSpline(t[v], y[v], axis=0)
+    for s, e in zip(*gap_runs(v)):
+        if s > 0 and e < len(v) - 1 and e - s + 1 <= max_frames:
+            y[s:e + 1] = spline(t[s:e + 1])
+    return y
+
+
 def usable_window(trial: MarkerTrial, labels, *, max_fill_s: float = 0.1) -> MarkerTrial:
     """The trial restricted to ``labels`` over the span where all of them are present, short gaps filled.
 
@@ -951,8 +971,7 @@ def usable_window(trial: MarkerTrial, labels, *, max_fill_s: float = 0.1) -> Mar
         v = valid[a:b + 1, j]
         if v.all():
             continue
-        d = np.diff(np.r_[0, (~v).astype(np.int8), 0])
-        starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1
+        starts, ends = gap_runs(v)
         lengths = ends - starts + 1
         long = np.flatnonzero(lengths > max_frames)
         if long.size:
@@ -960,8 +979,7 @@ def usable_window(trial: MarkerTrial, labels, *, max_fill_s: float = 0.1) -> Mar
             raise PackmjError(
                 f"{name}: marker {lab} is missing in frames {ff + a + s}-{ff + a + e} ({ts[s]:.3f}-{ts[e]:.3f} s), "
                 f"a {e - s + 1}-frame gap; gaps up to {max_fill_s:g} s ({max_frames} frames) are filled")
-        spline = CubicSpline(ts[v], out[v, j, :], axis=0)
-        out[~v, j, :] = spline(ts[~v])
+        out[:, j, :] = fill_gaps(ts, out[:, j, :], v, max_frames)
         warnings.append(f"{name}: marker {lab}: {starts.size} gap(s) filled by cubic spline, {int(lengths.sum())} "
                         f"frames (frames {_ranges(starts, ends, ff + a)})")
     return replace(trial, time_s=ts.copy(), first_frame=ff + a, labels=labels, xyz_m=out,

@@ -21,7 +21,6 @@ Simulated cycle curves, ``sim_mode``:
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -34,9 +33,9 @@ from .errors import PackmjError
 from .markermap import MarkerMap
 from .measured import MeasuredPack, measure_pack
 from .pack import G_MPS2, Pack
-from .response import OUTPUT_COLUMNS, SPLIT_COLUMNS, PackResponse, write_all_atomic
+from .response import OUTPUT_COLUMNS, SPLIT_COLUMNS, PackResponse, json_safe, write_all_atomic
 from .kinematics import continuous_quat_wxyz
-from .simulate import make_engine, steady_state
+from .simulate import cycle_steady_state, make_engine
 from .trial import Trial, load_trial
 from .trunk import TrunkMotion
 
@@ -116,12 +115,8 @@ def _steady_run(pack: Pack, trial: Trial, c0, engine: str) -> tuple[np.ndarray, 
     """Simulation from the periodic steady state of cycle c0 to the end of the trial: (times, simulate-output
     columns, initial state). It starts LEAD_S before c0's heel strike, in the state the periodic solution has
     LEAD_S before the end of its cycle, so that the new trunk spline's start is not inside any cycle."""
-    n = max(int(round(c0.duration_s * trial.rate_hz)), 50) + 1
-    t = np.linspace(c0.start_s, c0.end_s, n)
-    s = trial.trunk.evaluate(t)
-    tm = TrunkMotion(t, s.pos_m, continuous_quat_wxyz(s.R_trunk_to_world), periodic=True,
-                     source=f"{trial.path} cycle {c0.start_s:.3f}-{c0.end_s:.3f} s")
-    resp = steady_state(pack, tm, engine=engine, method="shooting").response
+    t, ss = cycle_steady_state(pack, trial.trunk, c0.start_s, c0.end_s, rate_hz=trial.rate_hz, engine=engine)
+    resp = ss.response
     j = int(np.searchsorted(t, c0.end_s - LEAD_S))
     lead = c0.end_s - t[j]
     x0 = (float(resp.u_m[j]), float(resp.u_dot_mps[j]))
@@ -183,12 +178,7 @@ def replay(paths, pack: Pack, mm: MarkerMap, *, grf=None, engine: str = "mujoco"
         if key in seen:
             raise PackmjError(f"{p}: given twice (as {seen[key]} too); each trial counts once in the ensemble")
         seen[key] = p
-    grf = list(grf or [])
-    trc = [p for p in paths if p.suffix.lower() == ".trc"]
-    if len(grf) > len(trc):
-        raise PackmjError(f"{len(grf)} GRF files for {len(trc)} TRC trials; give at most one --grf per TRC trial, "
-                          "in the order of the TRC trials (C3D trials carry their own plates)")
-    grf_of = dict(zip(trc, grf))
+    grf_of = pair_grf(paths, grf)
     results = []
     for p, g in ((p, grf_of.get(p)) for p in paths):
         trial = load_trial(p, mm, pack=pack, grf=g)
@@ -196,6 +186,16 @@ def replay(paths, pack: Pack, mm: MarkerMap, *, grf=None, engine: str = "mujoco"
         if progress:
             progress(f"{trial.name}: {len(results[-1].cycles)} cycle(s)")
     return ensemble(results, pack, engine=engine, cycle_side=mm.cycle_side, sim_mode=sim_mode)
+
+
+def pair_grf(paths, grf) -> dict:
+    """{TRC path: GRF path}: the k-th GRF file belongs to the k-th TRC trial (C3D trials carry their own plates)."""
+    grf = list(grf or [])
+    trc = [Path(p) for p in paths if Path(p).suffix.lower() == ".trc"]
+    if len(grf) > len(trc):
+        raise PackmjError(f"{len(grf)} GRF files for {len(trc)} TRC trials; give at most one --grf per TRC trial, "
+                          "in the order of the TRC trials (C3D trials carry their own plates)")
+    return dict(zip(trc, grf))
 
 
 def ensemble(results: list[TrialResult], pack: Pack, *, engine: str, cycle_side: str,
@@ -284,26 +284,6 @@ def cycles_frame(res: ReplayResult) -> pd.DataFrame:
     return pd.DataFrame(d)
 
 
-def _f(x):
-    """JSON-safe float: NaN/inf -> None."""
-    x = float(x)
-    return x if math.isfinite(x) else None
-
-
-def _clean(o):
-    if isinstance(o, dict):
-        return {str(k): _clean(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_clean(v) for v in o]
-    if isinstance(o, (float, np.floating)):
-        return _f(o)
-    if isinstance(o, np.integer):
-        return int(o)
-    if isinstance(o, np.ndarray):
-        return _clean(o.tolist())
-    return o
-
-
 def trial_summary(r: TrialResult, mass_kg: float) -> dict:
     tr, sim = r.trial, r.sim
     R = tr.trunk.samples.R_trunk_to_world
@@ -351,7 +331,7 @@ def _named(name: str, w: str) -> str:
 
 def summary_dict(res: ReplayResult) -> dict:
     trials = [trial_summary(r, res.pack.mass_kg) for r in res.trials]
-    return _clean({
+    return json_safe({
         "pack": res.pack.source, "mass_kg": res.pack.mass_kg, "engine": res.engine, "sim_mode": res.sim_mode,
         "cycle_side": res.cycle_side,
         "mode": "compare" if res.compared else "simulate-only",

@@ -75,6 +75,23 @@ def check_finite(resp_arrays: dict[str, np.ndarray], where: str) -> None:
             raise PackmjError(f"{where}: {k} is not finite at sample {int(np.argmax(bad_rows))}: the solution diverged")
 
 
+def json_safe(o):
+    """A structure json.dumps writes as strict JSON: numpy scalars and arrays to Python, NaN/inf to None."""
+    if isinstance(o, dict):
+        return {str(k): json_safe(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [json_safe(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return json_safe(o.tolist())
+    if isinstance(o, (bool, np.bool_)):
+        return bool(o)
+    if isinstance(o, (float, np.floating)):
+        return float(o) if np.isfinite(o) else None
+    if isinstance(o, np.integer):
+        return int(o)
+    return o
+
+
 def _umask_mode() -> int:
     mask = os.umask(0)
     os.umask(mask)

@@ -49,3 +49,19 @@ def simulate(pack: Pack, trunk: TrunkMotion, *, engine: str = "mujoco", steady: 
     if steady:
         return steady_state(pack, trunk, engine=engine, method=steady_method, dt_max_s=dt_max_s).response
     return make_engine(pack, trunk, engine, dt_max_s=dt_max_s).run(0.0, 0.0)
+
+
+def cycle_steady_state(pack: Pack, trunk: TrunkMotion, start_s: float, end_s: float, *, rate_hz: float,
+                       engine: str = "mujoco"):
+    """Periodic steady state of one measured cycle [start_s, end_s] of ``trunk``, closed into a periodic motion
+    (``TrunkMotion(periodic=True)``) on max(50, duration x rate_hz) intervals: (sample times, SteadyState)."""
+    import numpy as np
+
+    from .kinematics import continuous_quat_wxyz
+
+    n = max(int(round((end_s - start_s) * rate_hz)), 50) + 1
+    t = np.linspace(start_s, end_s, n)
+    s = trunk.evaluate(t)
+    tm = TrunkMotion(t, s.pos_m, continuous_quat_wxyz(s.R_trunk_to_world), periodic=True,
+                     source=f"{trunk.source} cycle {start_s:.3f}-{end_s:.3f} s")
+    return t, steady_state(pack, tm, engine=engine, method="shooting")

@@ -217,18 +217,13 @@ def steady_start(pack: Pack, trunk: TrunkMotion, events: list[GaitEvent], *, eng
     """(record_from_s, x0): the first full left cycle of a real source and the periodic steady state at its start
     (a real trial cannot be warmed up: the truth starts in the steady state of its first stride)."""
     from .cycles import find_cycles
-    from .kinematics import continuous_quat_wxyz
-    from .simulate import steady_state
+    from .simulate import cycle_steady_state
 
     cyc = find_cycles(events, side="left", t_start_s=trunk.t0_s, t_end_s=trunk.t_end_s)
     if not cyc:
         return None, None
     c = cyc[0]
-    n = max(int(round(c.duration_s * 200.0)), 50) + 1
-    t = np.linspace(c.start_s, c.end_s, n)
-    s = trunk.evaluate(t)
-    ss = steady_state(pack, TrunkMotion(t, s.pos_m, continuous_quat_wxyz(s.R_trunk_to_world), periodic=True),
-                      engine=engine)
+    _, ss = cycle_steady_state(pack, trunk, c.start_s, c.end_s, rate_hz=200.0, engine=engine)
     return c.start_s, tuple(ss.x0)
 
 

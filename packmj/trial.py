@@ -17,7 +17,7 @@ from . import events as ev
 from .errors import PackmjError
 from .kinematics import body_motion, detect_lab_axes, lab_to_paper, lowpass, lowpass_rotation, thorax_frame
 from .markermap import MarkerMap, ResolvedMap, resolve
-from .mocap import MarkerTrial, read_trial, usable_window
+from .mocap import MarkerTrial, fill_gaps, gap_runs, read_trial, usable_window
 from .pack import Pack
 from .trunk import TrunkMotion
 
@@ -222,24 +222,6 @@ def _on_plate(events, plate, R, kw, warnings):
     return out
 
 
-def _fill_short(x: np.ndarray, max_frames: int) -> np.ndarray:
-    """Fill NaN runs of at most max_frames inside x (N,3) by a cubic spline through the valid samples."""
-    from scipy.interpolate import CubicSpline
-
-    ok = np.isfinite(x).all(axis=1)
-    if ok.all() or ok.sum() < 4:
-        return x
-    d = np.diff(np.concatenate([[1], ok.astype(int), [1]]))
-    starts, ends = np.flatnonzero(d == -1), np.flatnonzero(d == 1)
-    idx = np.arange(len(x))
-    sp = CubicSpline(idx[ok], x[ok])
-    y = x.copy()
-    for a, b in zip(starts, ends):
-        if a > 0 and b < len(x) and b - a <= max_frames:
-            y[a:b] = sp(idx[a:b])
-    return y
-
-
 def _pack_tracks(raw: MarkerTrial, pack: Pack, labels, rows: slice, mm: MarkerMap, R: np.ndarray, warnings):
     """Filtered pack marker positions (paper frame) over the trunk's span, NaN where a marker is not seen.
 
@@ -251,14 +233,14 @@ def _pack_tracks(raw: MarkerTrial, pack: Pack, labels, rows: slice, mm: MarkerMa
     out = {}
     for lab in labels:
         x0 = raw.marker(lab)[rows] @ R.T
-        x = _fill_short(x0, max_frames)
+        x = fill_gaps(raw.time_s[rows], x0, np.isfinite(x0).all(axis=1), max_frames)
         ok = np.isfinite(x).all(axis=1)
         filled = int(ok.sum() - np.isfinite(x0).all(axis=1).sum())
         if filled:
             warnings.append(f"pack marker {lab}: {filled} frame(s) of short gaps filled by cubic spline")
         y = np.full_like(x, np.nan)
-        d = np.diff(np.concatenate([[0], ok.astype(int), [0]]))
-        for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)):
+        gs, ge = gap_runs(~ok)  # runs of visible frames
+        for a, b in zip(gs, ge + 1):
             if b - a >= min_len:
                 y[a:b] = lowpass(x[a:b], raw.rate_hz, mm.cutoff_hz, where=str(raw.path)) if mm.cutoff_hz > 0 else x[a:b]
         if np.isfinite(y).all(axis=1).any():

@@ -10,7 +10,7 @@ import pytest
 import packmj as pm
 from packmj.cli import main
 from packmj.markermap import load_marker_map
-from packmj.replay import CHANNELS, cycles_frame, replay, summary_dict, timeseries_frame, write_replay
+from packmj.replay import CHANNELS, cycles_frame, replay, summary_dict, timeseries_frame
 from packmj.synth import CoreTruth, SynthOptions, gait_source, synthesize, write_synth
 
 ROOT = Path(__file__).resolve().parents[1]
