@@ -183,6 +183,17 @@ def test_in_vivo_fit_recovers_what_it_can_determine(gait_set):
     assert any("held at the base pack's values" in w for w in fit.warnings)
 
 
+def test_in_vivo_fit_on_wrong_held_values_is_flagged(gait_set):
+    """From a base pack whose held (nonlinear) values are far off, the free a1 comes out ~8 % wrong: the
+    held-value sensitivity adds that to its SD, and a1 is reported poorly determined instead of determined."""
+    train, _ = gait_set
+    soft = replace(TRUTH, suspension=pm.Suspension(a=(1000.0, 5e3, 5e4), b=(500.0, 10.0, 1.0), c=(3.0, 0.01, 5e-4)))
+    fit = identify_gait(train, soft)
+    assert "a1" in fit.poorly_determined and "held_sensitivity" in fit.diagnosis
+    i = 0
+    assert abs(fit.theta[i] - TT[i]) < 3 * fit.sd[i]  # the widened SD covers the error
+
+
 def test_joint_fit_beats_either_alone_on_a_held_out_trial(gait_set):
     """Rig data of a modest test (4 runs, 2 % noise) and two gait trials; on a third, held-out trial the joint
     fit predicts the pack's slide closer to the truth model's prediction (same measured trunk: the parameter
