@@ -65,6 +65,19 @@ def _dominant(v: np.ndarray, exclude: int | None = None) -> tuple[str, float]:
     return axis_name(w), (float(np.max(np.abs(w)) / n) if n > 0 else 0.0)
 
 
+#: Share of the trunk-above-feet vector along one lab axis needed to call that axis up.
+UP_DOMINANCE = 0.8
+
+
+def detect_up(top_m: np.ndarray, bottom_m: np.ndarray) -> tuple[str, float]:
+    """The lab axis along which ``top`` sits above ``bottom`` on average (lab frame, (N,3) each; NaN ignored),
+    and how dominant it is (|largest component| / norm; 1 = exactly along the axis, 0 = undefined)."""
+    v = np.nanmean(top_m - bottom_m, axis=0)
+    if not np.all(np.isfinite(v)) or not np.any(v):
+        return "+Z", 0.0
+    return _dominant(v)
+
+
 def detect_lab_axes(*, time_s: np.ndarray, top_m: np.ndarray, bottom_m: np.ndarray,
                     travel_m: np.ndarray, front_m: np.ndarray | None, back_m: np.ndarray | None,
                     up: str = "auto", forward: str = "auto", where: str = "") -> tuple[str, str, str]:
@@ -76,8 +89,8 @@ def detect_lab_axes(*, time_s: np.ndarray, top_m: np.ndarray, bottom_m: np.ndarr
     """
     how = []
     if up == "auto":
-        up, dom = _dominant(np.nanmean(top_m - bottom_m, axis=0))
-        if dom < 0.8:
+        up, dom = detect_up(top_m, bottom_m)
+        if dom < UP_DOMINANCE:
             raise PackmjError(f"{where}: cannot tell the lab's up axis (trunk above feet is not along one lab axis); "
                               "set [lab] up in a marker map")
         how.append(f"up {up} (trunk above feet)")

@@ -15,7 +15,8 @@ import numpy as np
 
 from . import events as ev
 from .errors import PackmjError
-from .kinematics import body_motion, detect_lab_axes, lab_to_paper, lowpass, lowpass_rotation, thorax_frame
+from .kinematics import (UP_DOMINANCE, body_motion, detect_lab_axes, detect_up, lab_to_paper, lowpass,
+                         lowpass_rotation, thorax_frame)
 from .markermap import MarkerMap, ResolvedMap, resolve
 from .mocap import MarkerTrial, fill_gaps, gap_runs, read_trial, usable_window
 from .pack import Pack
@@ -144,12 +145,8 @@ def load_trial(path: str | Path, mm: MarkerMap, *, pack: Pack | None = None, grf
     up, fwd, how = detect_lab_axes(time_s=t, top_m=top, bottom_m=bottom, travel_m=top, front_m=front, back_m=back,
                                    up=mm.up, forward=mm.forward, where=str(path))
     if mm.up != "auto":  # a map's axis is checked against the markers where they can tell
-        try:
-            seen, _, _ = detect_lab_axes(time_s=t, top_m=top, bottom_m=bottom, travel_m=top, front_m=None,
-                                         back_m=None, forward=fwd if fwd[1] != mm.up[1] else "+X", where=str(path))
-        except PackmjError:
-            seen = None
-        if seen is not None and seen != mm.up:
+        seen, dominance = detect_up(top, bottom)
+        if dominance >= UP_DOMINANCE and seen != mm.up:
             raise PackmjError(f"{path}: the marker map says [lab] up = {mm.up!r} but the trunk sits above the feet "
                               f"along {seen}; fix [lab] up")
     R = lab_to_paper(up, fwd)
