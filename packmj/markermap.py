@@ -24,7 +24,6 @@ IJ-C7 depth. An anthropometric estimate: override it per subject where known.
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -185,18 +184,11 @@ def marker_map_from_dict(doc: dict, source: str = "<marker map>") -> MarkerMap:
 
 def load_marker_map(path: str | Path | None) -> MarkerMap:
     """Read a marker map TOML file; None gives the default map (everything auto / fallbacks)."""
+    from .pack import read_toml
+
     if path is None:
         return MarkerMap()
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as e:
-        raise PackmjError(f"{path}: cannot read marker map ({e.strerror})") from None
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise PackmjError(f"{path}: not valid TOML ({e})") from None
-    return marker_map_from_dict(doc, source=str(path))
+    return marker_map_from_dict(read_toml(path, "marker map"), source=str(path))
 
 
 def resolve(mm: MarkerMap, has, where: str, explain=None) -> ResolvedMap:

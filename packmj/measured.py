@@ -26,6 +26,7 @@ from scipy.spatial.transform import Rotation
 from .errors import PackmjError
 from .kinematics import body_motion
 from .pack import G_MPS2, Pack
+from .response import channel_columns
 from .trunk import TrunkMotion
 
 #: Per-frame RMS residual of the rigid fit above which the pack markers do not move as one rigid body, m.
@@ -81,12 +82,7 @@ class MeasuredPack:
 
     def columns(self) -> dict[str, np.ndarray]:
         """Channels by simulate-output column name (no suspension split: that is model-only)."""
-        out = {"time_s": self.time_s, "u_m": self.u_m, "u_dot_mps": self.u_dot_mps, "u_ddot_mps2": self.u_ddot_mps2}
-        for base, arr, unit in (("Fp", self.Fp_N, "N"), ("Mp", self.Mp_Nm, "Nm"),
-                                ("Fpack", self.Fpack_N, "N"), ("Mpack", self.Mpack_Nm, "Nm")):
-            for i, ax in enumerate("xyz"):
-                out[f"{base}_{ax}_{unit}"] = arr[:, i]
-        return out
+        return channel_columns(self)
 
 
 def measure_pack(pack: Pack, trunk: TrunkMotion, marker_world_m: np.ndarray, labels: tuple[str, ...], *,

@@ -93,7 +93,8 @@ def _build(src: Path, out: Path, *, with_mujoco: bool = True) -> None:
 def _compiled(name: str, *, with_mujoco: bool) -> ctypes.CDLL:
     """Build (once, cached by source and platform) and load ``_native/<name>.c``; raises where it cannot."""
     src = Path(str(files("packmj._native") / f"{name}.c"))
-    key = hashlib.sha256(src.read_bytes() + mujoco.__version__.encode() + platform.platform().encode()
+    headers = b"".join(h.read_bytes() for h in sorted(src.parent.glob("*.h")))  # shared by the sources
+    key = hashlib.sha256(src.read_bytes() + headers + mujoco.__version__.encode() + platform.platform().encode()
                          + sys.version.encode()).hexdigest()[:16]
     ext = ".dylib" if sys.platform == "darwin" else ".so"
     out = _cache_dir() / f"packmj_{name}_{key}{ext}"

@@ -294,18 +294,22 @@ def pack_from_dict(doc: dict, source: str = "<pack>") -> Pack:
     )
 
 
-def load_pack(path: str | Path) -> Pack:
-    """Read a pack TOML file (see README "Pack file")."""
+def read_toml(path: str | Path, what: str) -> dict:
+    """The parsed TOML document at path; PackmjError naming the file and ``what`` it should be otherwise."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as e:
-        raise PackmjError(f"{path}: cannot read pack file ({e.strerror})") from None
+        raise PackmjError(f"{path}: cannot read {what} ({e.strerror})") from None
     try:
-        doc = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise PackmjError(f"{path}: not valid TOML ({e})") from None
-    return pack_from_dict(doc, source=str(path))
+
+
+def load_pack(path: str | Path) -> Pack:
+    """Read a pack TOML file (see README "Pack file")."""
+    return pack_from_dict(read_toml(path, "pack file"), source=str(path))
 
 
 def _toml_key(k: str) -> str:

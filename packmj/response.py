@@ -53,11 +53,7 @@ class PackResponse:
 
     def columns(self) -> dict[str, np.ndarray]:
         """Every output column by name (OUTPUT_COLUMNS then SPLIT_COLUMNS)."""
-        out = {"time_s": self.time_s, "u_m": self.u_m, "u_dot_mps": self.u_dot_mps, "u_ddot_mps2": self.u_ddot_mps2}
-        for base, arr, unit in (("Fp", self.Fp_N, "N"), ("Mp", self.Mp_Nm, "Nm"),
-                                ("Fpack", self.Fpack_N, "N"), ("Mpack", self.Mpack_Nm, "Nm")):
-            for i, ax in enumerate("xyz"):
-                out[f"{base}_{ax}_{unit}"] = arr[:, i]
+        out = channel_columns(self)
         out.update(Fp_y_elastic_N=self.Fp_y_elastic_N, Fp_y_damping_N=self.Fp_y_damping_N,
                    Fp_y_inertial_N=self.Fp_y_inertial_N)
         return out
@@ -65,6 +61,17 @@ class PackResponse:
     def to_frame(self) -> pd.DataFrame:
         cols = self.columns()
         return pd.DataFrame({k: cols[k] for k in OUTPUT_COLUMNS + SPLIT_COLUMNS})
+
+
+def channel_columns(r) -> dict[str, np.ndarray]:
+    """The OUTPUT_COLUMNS of anything with time_s, u_m, u_dot_mps, u_ddot_mps2, Fp_N, Mp_Nm, Fpack_N, Mpack_Nm
+    (a PackResponse, a MeasuredPack), by column name."""
+    out = {"time_s": r.time_s, "u_m": r.u_m, "u_dot_mps": r.u_dot_mps, "u_ddot_mps2": r.u_ddot_mps2}
+    for base, arr, unit in (("Fp", r.Fp_N, "N"), ("Mp", r.Mp_Nm, "Nm"), ("Fpack", r.Fpack_N, "N"),
+                            ("Mpack", r.Mpack_Nm, "Nm")):
+        for i, ax in enumerate("xyz"):
+            out[f"{base}_{ax}_{unit}"] = arr[:, i]
+    return out
 
 
 def check_finite(resp_arrays: dict[str, np.ndarray], where: str) -> None:

@@ -6,26 +6,14 @@
  * suspension on the pack along y_t). See chain.py for the equations.
  */
 #include <math.h>
+#include "suspension.h"
 
 #define U_LIMIT 0.5
 
 int packmj_chain_abi(void) { return 1; }
 
-static double cubic(double p1, double p2, double p3, double x) { return x * (p1 + p2 * fabs(x) + p3 * x * x); }
-
-/* root x of M x + c2 sgn(x) x^2 + c3 x^3 = R, M > 0, c2, c3 >= 0 (monotone Newton from |R|/M) */
-static double solve(double R, double M, double c2, double c3) {
-    if (c2 == 0.0 && c3 == 0.0) return R / M;
-    double r = fabs(R), y = r / M;
-    for (int it = 0; it < 100; ++it) {
-        double f = ((c3 * y + c2) * y + M) * y - r;
-        double df = (3.0 * c3 * y + 2.0 * c2) * y + M;
-        double step = f / df;
-        y -= step;
-        if (step <= 1e-15 * y || step <= 1e-300) break;
-    }
-    return R < 0 ? -y : y;
-}
+#define cubic packmj_signed_cubic
+#define solve packmj_solve_cubic
 
 static void accel(const double *th, double m, double A0, double kw, double u, double v, double w, double wd,
                   const double *tis, double *udd, double *wdd, double *Fs) {

@@ -12,6 +12,7 @@
 #include <math.h>
 #include <string.h>
 #include <mujoco/mujoco.h>
+#include "suspension.h"
 
 #define PACKMJ_NATIVE_ABI 2
 
@@ -35,21 +36,8 @@ static int g_installed = 0;
 int packmj_abi(void) { return PACKMJ_NATIVE_ABI; }
 int packmj_ctx_size(void) { return (int)sizeof(packmj_ctx); }
 
-static double signed_cubic(const double* p, double x) { return x * (p[0] + p[1] * fabs(x) + p[2] * x * x); }
-
-/* Root of M x + c2 sgn(x) x^2 + c3 x^3 = R (unique for M > 0, c2, c3 >= 0): Newton, monotone from |R|/M. */
-static double solve_udd(double R, double M, double c2, double c3) {
-  if (c2 == 0.0 && c3 == 0.0) return R / M;
-  double r = fabs(R), y = r / M;
-  for (int i = 0; i < 100; i++) {
-    double f = ((c3 * y + c2) * y + M) * y - r;
-    double df = (3.0 * c3 * y + 2.0 * c2) * y + M;
-    double step = f / df;
-    y -= step;
-    if (step <= 1e-15 * y || step <= 1e-300) break;
-  }
-  return R < 0 ? -y : y;
-}
+static double signed_cubic(const double* p, double x) { return packmj_signed_cubic(p[0], p[1], p[2], x); }
+#define solve_udd packmj_solve_cubic
 
 static void packmj_control(const mjModel* m, mjData* d) {
   packmj_ctx* c = g_ctx;
