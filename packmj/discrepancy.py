@@ -196,16 +196,21 @@ def compare_cycles(channel: str, sim: np.ndarray, meas: np.ndarray, *, phases: d
                       info={"permutations": int(len(signs)), "exact": bool(2 ** K <= n_perm)})
 
 
+def gaps_of(results, phases: dict | None, channels, **kw) -> dict:
+    """ChannelGap per channel over the cycles of the replay TrialResults that have pack markers."""
+    out = {}
+    for ch in channels:
+        sim = np.concatenate([r.curves_sim[ch] for r in results if r.meas is not None and len(r.cycles)])
+        meas = np.concatenate([r.curves_meas[ch] for r in results if r.meas is not None and len(r.cycles)])
+        out[ch] = compare_cycles(ch, sim, meas, phases=phases, **kw)
+    return out
+
+
 def replay_gaps(res, channels=None, **kw) -> dict:
     """ChannelGap per channel of a compare-mode ReplayResult (all its cycles of the trials with pack markers)."""
+    from .replay import CHANNELS
+
     if not res.compared:
         raise PackmjError("the discrepancy analysis needs measured pack motion: the trials have no pack markers "
                           "(simulate-only)")
-    out = {}
-    from .replay import CHANNELS
-
-    for ch in channels or CHANNELS:
-        sim = np.concatenate([r.curves_sim[ch] for r in res.trials if r.meas is not None and len(r.cycles)])
-        meas = np.concatenate([r.curves_meas[ch] for r in res.trials if r.meas is not None and len(r.cycles)])
-        out[ch] = compare_cycles(ch, sim, meas, phases=res.phases, **kw)
-    return out
+    return gaps_of(res.trials, res.phases, channels or CHANNELS, **kw)

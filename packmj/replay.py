@@ -78,6 +78,7 @@ class ReplayResult:
     trunk_dy: tuple = ()                            # (mean (101,), sd (101,)) or ()
     metrics: dict = field(default_factory=dict)     # channel -> compare() dict
     phases: dict = field(default_factory=dict)
+    gaps: dict = field(default_factory=dict)        # channel -> discrepancy.ChannelGap (compare mode, >= 5 cycles)
     warnings: tuple = ()
 
     @property
@@ -225,9 +226,19 @@ def ensemble(results: list[TrialResult], pack: Pack, *, engine: str, cycle_side:
             warnings.append("one gait cycle: SD curves are undefined (empty)")
     all_cycles = [c for r in results for c in r.cycles]
     phases = cyc.phase_summary(all_cycles) if all_cycles else {}
+    gaps = {}
+    n_meas = sum(len(r.cycles) for r in results if r.meas is not None)
+    if mean_meas:
+        from .discrepancy import MIN_CYCLES, gaps_of
+
+        if n_meas >= MIN_CYCLES:
+            gaps = gaps_of(results, phases, CHANNELS)
+        else:
+            warnings.append(f"{n_meas} measured cycle(s): the test against cycle-to-cycle variability needs "
+                            f"{MIN_CYCLES}; no discrepancy analysis")
     return ReplayResult(pack=pack, engine=engine, cycle_side=cycle_side, sim_mode=sim_mode, trials=results, mean_sim=mean_sim,
                         sd_sim=sd_sim, mean_meas=mean_meas, sd_meas=sd_meas, trunk_dy=trunk_dy, metrics=metrics,
-                        phases=phases, warnings=tuple(warnings))
+                        phases=phases, gaps=gaps, warnings=tuple(warnings))
 
 
 # ------------------------------------------------------------------------------------------------ outputs
@@ -339,6 +350,11 @@ def summary_dict(res: ReplayResult) -> dict:
         "phases": res.phases, "phases_text": cyc.format_phases(res.phases) if res.phases else "",
         "trials": trials,
         "metrics": res.metrics,
+        "discrepancy": {ch: {"significant": g.significant, "p_value": g.p_value, "evidence": g.evidence(),
+                             "regions": [c.__dict__ for c in g.clusters],
+                             "harmonics": [h.__dict__ for h in g.harmonics if h.significant],
+                             "rms_residual": g.rms_residual, "rms_cycle_variability": g.rms_variability}
+                        for ch, g in res.gaps.items()},
         "warnings": list(res.warnings) + [_named(Path(t["file"]).name, w) for t in trials for w in t["warnings"]],
     })
 
@@ -388,6 +404,10 @@ def summary_text(res: ReplayResult) -> str:
         for ch in ("u_m", "Fp_y_N"):
             a = res.mean_sim[ch]
             lines.append(f"  sim {ch} over the cycle: {a.min():.4g} .. {a.max():.4g} (mean {a.mean():.4g})")
+    sig = [g for g in res.gaps.values() if g.significant]
+    if res.gaps:
+        lines.append(f"  beyond cycle-to-cycle variability: {len(sig)} of {len(res.gaps)} channels"
+                     + (f" (e.g. {sig[0].evidence()})" if sig else ""))
     for w in sm["warnings"][:MAX_WARNING_LINES]:
         lines.append(f"  warning: {w}")
     if len(sm["warnings"]) > MAX_WARNING_LINES:

@@ -168,6 +168,8 @@ def test_round_trip_with_noise_and_gaps(tmp_path):
         assert _rms(r.curves_sim[ch].mean(axis=0) - tc) < tol_sim, ch
         assert _rms(mc - tc) < tol_meas, ch
     assert any("filled by cubic spline" in w for w in r.trial.warnings)
+    # the model is the truth: no channel differs beyond cycle-to-cycle variability in u and F_py
+    assert not res.gaps["u_m"].significant and not res.gaps["Fp_y_N"].significant
 
 
 def test_cli_replay_writes_the_three_outputs(tmp_path, capsys):
@@ -187,6 +189,8 @@ def test_cli_replay_writes_the_three_outputs(tmp_path, capsys):
     assert sm["cycles_total"] == 3 and set(sm["metrics"]) == set(CHANNELS)
     assert {"rmse", "nrmse", "r", "harmonics"} <= set(sm["metrics"]["Fp_y_N"])
     assert sm["trials"][0]["mode"] == "compare" and sm["trials"][0]["pack_markers"][0] == "PK1"
+    assert sm["discrepancy"] == {}  # 3 cycles: too few for the test against cycle-to-cycle variability
+    assert any("no discrepancy analysis" in w for w in sm["warnings"])
 
 
 def test_cli_synth_from_a_real_trial(tmp_path, capsys):
