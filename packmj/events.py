@@ -72,13 +72,6 @@ def _vec3(values, n: int, name: str, *, allow_nan: bool = True) -> np.ndarray:
     return a
 
 
-def _positive(value, name: str) -> float:
-    v = float(value)
-    if not np.isfinite(v) or v <= 0:
-        raise PackmjError(f"{name}: expected a positive number, got {value!r}")
-    return v
-
-
 def _check_side(side, name: str = "side") -> str:
     if side not in SIDES:
         raise PackmjError(f"{name}: expected one of {SIDES}, got {side!r}")

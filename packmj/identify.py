@@ -974,18 +974,6 @@ def _rig_block(rig: RigData, rig_fit: FitResult, free, theta_start, u_dc=None):
     return fun, jac, len(u0), u0 / UD, lambda x: x[k:] * UD
 
 
-def predict_gait_error(pack: Pack, series: list[GaitSeries]) -> dict:
-    """RMS error of the model's u and F_py against the measured ones (after the burn-in), over the trials."""
-    th = theta_of(pack.suspension)[None]
-    eu, ef = [], []
-    for gs in series:
-        u, F = simulate_gait(th, gs)
-        eu.append(u[0, gs.use] - gs.u_meas[gs.use])
-        ef.append(F[0, gs.use] - gs.F_meas[gs.use])
-    eu, ef = np.concatenate(eu), np.concatenate(ef)
-    return {"rms_u_mm": float(np.sqrt(np.mean(eu ** 2)) * 1e3), "rms_F_N": float(np.sqrt(np.mean(ef ** 2)))}
-
-
 # ------------------------------------------------------------------------------------------ reports
 def report_text(fit: FitResult, *, comparison: FitResult | None = None) -> str:
     """The text fit report: estimates with SD, flags, weakest directions, recommendations, residuals."""
