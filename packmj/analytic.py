@@ -105,6 +105,108 @@ def pack_outputs(pack: Pack, ks: TrunkState, u, ud, *, g_mps2: float = G_MPS2, i
     return resp
 
 
+def pack_acceleration_rel(a_t, w, al, r, v_rel, a_rel) -> np.ndarray:
+    """Pack CoM acceleration, trunk axes: a_t + al x r + w x (w x r) + 2 w x v_rel + a_rel (all (N,3))."""
+    return a_t + np.cross(al, r) + np.cross(w, np.cross(w, r)) + 2.0 * np.cross(w, v_rel) + a_rel
+
+
+def pack_outputs_effects(pack: Pack, ks: TrunkState, X, A, Fs, *, g_mps2: float = G_MPS2, info=None) -> PackResponse:
+    """Forces and moments of a pack with effects (packmj.chain "With effects") from its state at the samples.
+
+    X (N,6) = (u, u_dot, w, w_dot, z, z_dot), A (N,3) = (u_ddot, w_ddot, z_ddot), Fs (N,) the suspension force
+    on the pack along y_t. ``pack`` is resolved (real mass). Outputs as pack_outputs with r = d + s e_y + z e_z.
+    """
+    from .chain import efx_of, law_extra
+    from .effects import find
+
+    u, ud, w, wd, z, zd = X.T
+    udd, wdd, zdd = A.T
+    s_, sd, sdd = u + w, ud + wd, udd + wdd
+    zero = np.zeros_like(u)
+    n = len(u)
+    r = np.tile(pack.d_m, (n, 1)) + np.column_stack([zero, s_, z])
+    a_p = pack_acceleration_rel(ks.acc_trunk_mps2, ks.omega_radps, ks.alpha_radps2, r,
+                                np.column_stack([zero, sd, zd]), np.column_stack([zero, sdd, zdd]))
+    m = pack.mass_kg
+    Fp = m * (a_p - gravity_pack(ks.R_trunk_to_world, g_mps2))
+    J = pack.J_kgm2
+    w_, al = ks.omega_radps, ks.alpha_radps2
+    Mp = al @ J.T + np.cross(w_, w_ @ J.T)
+    sus = pack.suspension
+    e = efx_of([x for x in pack.effects if x.name == "bilinear_stiffness"])
+    elastic = -(sus.elastic_N(u) - law_extra(e, u, ud, zero))  # the bilinear part is elastic
+    damping, inertial = -sus.damping_N(ud), -sus.inertial_N(udd)
+    extra = {"Fp_y_effects_N": Fs - elastic - damping - inertial}
+    cols = [u, ud]
+    if find(pack.effects, "tissue_compliance") is not None:
+        extra["w_tissue_m"] = w
+        cols += [w, wd]
+    if find(pack.effects, "lateral_slide") is not None:
+        extra["z_lateral_m"] = z
+        cols += [z, zd]
+    resp = PackResponse(time_s=ks.t_s, u_m=s_, u_dot_mps=sd, u_ddot_mps2=sdd, Fp_N=Fp, Mp_Nm=Mp, Fpack_N=-Fp,
+                        Mpack_Nm=np.cross(r, -Fp) - Mp, Fp_y_elastic_N=elastic, Fp_y_damping_N=damping,
+                        Fp_y_inertial_N=inertial, info=dict(info or {}), state=np.column_stack(cols), extra=extra)
+    check_finite(resp.columns(), "analytic engine")
+    return resp
+
+
+def static_state(pack: Pack, g_pack_mps2) -> tuple[float, ...]:
+    """Engine state of the pack at rest with gravity g_pack (trunk axes, (3,)): the suspension's static slide
+    (with preload and bilinear stiffness), the tissue's deflection (pack and contact weigh on it), the lateral
+    slide's (friction and velocities zero). Length as the engine state of this pack."""
+    from scipy.optimize import brentq
+
+    pack = pack.resolved()
+    m, gy, gz = pack.mass_kg, float(g_pack_mps2[1]), float(g_pack_mps2[2])
+    if not pack.effects:
+        return pack.static_sag_m(gy), 0.0
+    pre = pack.effect("strap_preload")
+    bl = pack.effect("bilinear_stiffness")
+    target = m * gy + (pre["F0_N"] if pre is not None else 0.0)
+
+    def f(u):
+        extra = bl["dk_N_per_m"] * max(u - bl["knee_m"], 0.0) if bl is not None else 0.0
+        return pack.suspension.elastic_N(u) + extra - target
+
+    hi = abs(target) / pack.suspension.a[0] + 1e-6
+    while f(hi) < 0 and hi < U_LIMIT_M:
+        hi *= 2
+    lo = -hi
+    while f(lo) > 0 and lo > -U_LIMIT_M:
+        lo *= 2
+    out = [brentq(f, lo, hi, xtol=1e-15), 0.0]
+    tis = pack.effect("tissue_compliance")
+    if tis is not None:
+        out += [(m + tis["mass_kg"]) * gy / tis["k_N_per_m"], 0.0]
+    lat = pack.effect("lateral_slide")
+    if lat is not None:
+        out += [m * gz / lat["k_N_per_m"], 0.0]
+    return tuple(float(v) for v in out)
+
+
+def full_state(pack: Pack, x) -> np.ndarray:
+    """(6,) = (u, u_dot, w, w_dot, z, z_dot) from an engine state of the pack's own length (absent DOF zero)."""
+    from .effects import find, state_size
+
+    x = [float(v) for v in x]
+    if len(x) not in (2, state_size(pack.effects)):
+        raise PackmjError(f"initial state {x}: expected {state_size(pack.effects)} values for this pack's effects "
+                          "(u, u_dot, then w, w_dot for tissue_compliance, then z, z_dot for lateral_slide)")
+    out, k = np.zeros(6), 2
+    out[:2] = x[:2]
+    for i, name in ((2, "tissue_compliance"), (4, "lateral_slide")):
+        if find(pack.effects, name) is not None and len(x) > 2:
+            out[i:i + 2] = x[k:k + 2]
+            k += 2
+    return out
+
+
+def theta_of_pack(p: Pack) -> np.ndarray:
+    s = p.suspension
+    return np.array([*s.a, *s.b, *s.c], dtype=float)
+
+
 def substeps(sample_dt_s: float, dt_max_s: float) -> int:
     """Integration steps per sample interval: the smallest n with sample_dt / n <= dt_max."""
     if not (math.isfinite(dt_max_s) and dt_max_s > 0):
@@ -136,15 +238,25 @@ class AnalyticEngine:
     name = "analytic"
 
     def __init__(self, pack: Pack, trunk: TrunkMotion, *, dt_max_s: float = DT_MAX_S, method: str = "rk4",
-                 rtol: float = 1e-11, g_mps2: float = G_MPS2):
+                 rtol: float = 1e-11, g_mps2: float = G_MPS2, native: bool | None = None):
         if method not in ("rk4", "dop853"):
             raise PackmjError(f"analytic engine: unknown method {method!r}; expected 'rk4' or 'dop853'")
+        pack = pack.resolved()
         self.pack, self.trunk, self.method, self.rtol, self.g = pack, trunk, method, rtol, g_mps2
         self.n_sub = substeps(trunk.dt_s, dt_max_s)
         self.h_s = trunk.dt_s / self.n_sub
         self.nstep = check_step_count(trunk.n - 1, self.n_sub, dt_max_s)
         self._ks_samples = trunk.samples
-        if method == "rk4":
+        self.native = native
+        if pack.effects:
+            if method != "rk4":
+                raise PackmjError("analytic engine: method 'dop853' covers the paper's model only; a pack with "
+                                  "[effects] runs with method 'rk4'")
+            from .chain import effect_forcing
+
+            tau_half = 0.5 * self.h_s * np.arange(2 * self.nstep + 1)
+            self._F = effect_forcing(pack, trunk.evaluate_since_start(tau_half), g_mps2)
+        elif method == "rk4":
             tau_half = 0.5 * self.h_s * np.arange(2 * self.nstep + 1)
             A0, kw = forcing_terms(pack, trunk.evaluate_since_start(tau_half), g_mps2)
             self._A0, self._kw = A0.tolist(), kw.tolist()
@@ -157,8 +269,12 @@ class AnalyticEngine:
         Fd = ud * (b1 + b2 * abs(ud) + b3 * ud * ud)
         return solve_u_ddot(-(Fe + Fd + m * (A0 - kw * u)), m + s.c[0], s.c[1], s.c[2])
 
-    def run(self, u0_m: float = 0.0, udot0_mps: float = 0.0) -> PackResponse:
-        """Integrate from (u0, u_dot0) at the first sample; the response at every trunk sample."""
+    def run(self, u0_m: float = 0.0, udot0_mps: float = 0.0, *extra: float) -> PackResponse:
+        """Integrate from (u0, u_dot0) at the first sample; the response at every trunk sample.
+
+        With effect DOF, ``extra`` = (w, w_dot) and/or (z, z_dot) (default 0)."""
+        if self.pack.effects:
+            return self._run_effects(full_state(self.pack, (u0_m, udot0_mps, *extra)))
         if self.method == "rk4":
             u, ud = self._rk4(float(u0_m), float(udot0_mps))
         else:
@@ -166,6 +282,25 @@ class AnalyticEngine:
         info = {"engine": self.name, "method": self.method, "dt_s": self.h_s if self.method == "rk4" else None}
         resp = pack_outputs(self.pack, self._ks_samples, u, ud, g_mps2=self.g, info=info)
         return replace(resp, time_s=self.trunk.time_s.copy())  # the table's own sample times
+
+    def _run_effects(self, x0: np.ndarray) -> PackResponse:
+        from .chain import efx_of, integrate_effects
+        from .effects import find
+
+        p = self.pack
+        run = integrate_effects(theta_of_pack(p)[None], p.mass_kg, self._F, self.h_s, x0[None],
+                                efx_of(p.effects)[None], tissue=find(p.effects, "tissue_compliance") is not None,
+                                lateral=find(p.effects, "lateral_slide") is not None, native=self.native)
+        sl = slice(None, None, self.n_sub)
+        if run.diverged[0]:
+            raise divergence_error(self.name, self.trunk.t0_s, float("nan"))
+        X = np.column_stack([a[0, sl] for a in (run.u_m, run.u_dot_mps, run.w_m, run.w_dot_mps, run.z_m,
+                                                 run.z_dot_mps)])
+        A = np.column_stack([a[0, sl] for a in (run.u_ddot_mps2, run.w_ddot_mps2, run.z_ddot_mps2)])
+        info = {"engine": self.name, "method": "rk4 (effects, packmj.chain)", "dt_s": self.h_s,
+                "effects": [e.name for e in p.effects]}
+        resp = pack_outputs_effects(p, self._ks_samples, X, A, run.F_s_N[0, sl], g_mps2=self.g, info=info)
+        return replace(resp, time_s=self.trunk.time_s.copy())
 
     def _rk4(self, u: float, ud: float):
         A0, kw, h, f = self._A0, self._kw, self.h_s, self._accel

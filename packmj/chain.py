@@ -205,3 +205,173 @@ def _integrate_native(lib, theta, m, A0, kw, h, x0, tissue, t0_s) -> ChainRun:
     t = t0_s + h[:, None] * np.arange(n + 1)
     return ChainRun(t_s=t, u_m=out[0], u_dot_mps=out[1], u_ddot_mps2=out[2], w_m=out[3], w_dot_mps=out[4],
                     w_ddot_mps2=out[5], F_s_N=out[6], diverged=diverged)
+
+
+# ------------------------------------------------------------------------------------------------ with effects
+# The pack on the back with the catalogue effects (packmj.effects), the analytic twin of the MuJoCo engine's
+# extra joints. State (u, u_dot, w, w_dot, z, z_dot): suspension slide u, tissue deflection w along y_t,
+# lateral slide z along z_t; the pack CoM is at r = d + s e_y + z e_z, s = w + u, relative to the trunk CoM.
+# With a_p = a_t + al x r + w x (w x r) + 2 w x v_rel + a_rel (trunk axes), the rows of m (a_p - g_p) = force:
+#   y (pack):    m (A0 - kw s + Ayz z - 2 Ox z_dot + s_dd) = F_s = -(F_pe + F_pd + F_pi) + F_law
+#   z (pack):    m (C0 + Czs s - kz z + 2 Ox s_dot + z_dd) = -k_z z - c_z z_dot
+#   y (contact): m_c (A0 - kw w + w_dd) = -k_t w - c_t w_dot - F_s
+#   x (pack):    F_px = m (B0 + Bs s + Bz z + 2 Oy z_dot - 2 Oz s_dot)   (the normal force of back_friction)
+# with A0, kw as eq. (8); Ayz = -al_x + w_y w_z, Ox = w_x, Czs = al_x + w_y w_z, kz = w_x^2 + w_y^2,
+# C0 = a_tz + al_x d_y - al_y d_x + w_z (w_x d_x + w_y d_y) - kz d_z - g_pz, Bs = -al_z + w_x w_y,
+# Bz = al_y + w_x w_z, B0 = a_tx + al_y d_z - al_z d_y + w_x (w_y d_y + w_z d_z) - (w_y^2 + w_z^2) d_x - g_px.
+# F_law (strap preload, bilinear stiffness, back friction) is suspension.h's packmj_law_extra. The contact
+# eliminates as in the core tissue case: (m_r + c1) u_dd + c2 .. + c3 .. = -(F_pe + F_pd) + F_law
+# + m_r (kw u - Ayz z + 2 Ox z_dot + T / m_c), T = k_t w + c_t w_dot, m_r = m m_c / (m + m_c).
+FORCING_ROWS = ("A0", "kw", "Ayz", "Ox", "C0", "Czs", "kz", "B0", "Bs", "Bz", "Oy", "Oz")
+#: Layout of the effect parameter vector (suspension.h enum): tissue k, c, m; lateral k, c; friction mu, v_s;
+#: preload F0; bilinear dk, knee.
+EFX = ("kt", "ct", "mc", "kz", "cz", "mu", "vs", "F0", "dk", "knee")
+_EFX_OF = {("tissue_compliance", "k_N_per_m"): "kt", ("tissue_compliance", "c_Ns_per_m"): "ct",
+           ("tissue_compliance", "mass_kg"): "mc", ("lateral_slide", "k_N_per_m"): "kz",
+           ("lateral_slide", "c_Ns_per_m"): "cz", ("back_friction", "mu"): "mu",
+           ("back_friction", "v_smooth_mps"): "vs", ("strap_preload", "F0_N"): "F0",
+           ("bilinear_stiffness", "dk_N_per_m"): "dk", ("bilinear_stiffness", "knee_m"): "knee"}
+
+
+def efx_of(effects) -> np.ndarray:
+    """(10,) effect parameter vector (EFX layout) of a pack's effects; absent effects are zero (v_s = 1)."""
+    v = dict.fromkeys(EFX, 0.0)
+    v["vs"] = 1.0
+    for e in effects:
+        for k, x in e.values:
+            key = _EFX_OF.get((e.name, k))
+            if key is not None:
+                v[key] = x
+    return np.array([v[k] for k in EFX])
+
+
+def effect_forcing(pack, ks, g_mps2: float = 9.81) -> np.ndarray:
+    """(12, N) forcing rows (FORCING_ROWS) of the effect equations at the times of the trunk state ks."""
+    from .analytic import forcing_terms, gravity_pack
+
+    A0, kw = forcing_terms(pack, ks, g_mps2)
+    a, w, al = ks.acc_trunk_mps2, ks.omega_radps, ks.alpha_radps2
+    g = gravity_pack(ks.R_trunk_to_world, g_mps2)
+    dx, dy, dz = pack.d_m
+    wx, wy, wz = w.T
+    kz = wx ** 2 + wy ** 2
+    C0 = a[:, 2] + al[:, 0] * dy - al[:, 1] * dx + wz * (wx * dx + wy * dy) - kz * dz - g[:, 2]
+    B0 = a[:, 0] + al[:, 1] * dz - al[:, 2] * dy + wx * (wy * dy + wz * dz) - (wy ** 2 + wz ** 2) * dx - g[:, 0]
+    return np.array([A0, kw, -al[:, 0] + wy * wz, wx, C0, al[:, 0] + wy * wz, kz, B0, -al[:, 2] + wx * wy,
+                     al[:, 1] + wx * wz, wy, wz])
+
+
+@dataclass(frozen=True)
+class EffectRun:
+    """Batched solution with effects on the step grid: each array (B, n+1)."""
+
+    u_m: np.ndarray
+    u_dot_mps: np.ndarray
+    u_ddot_mps2: np.ndarray
+    w_m: np.ndarray
+    w_dot_mps: np.ndarray
+    w_ddot_mps2: np.ndarray
+    z_m: np.ndarray
+    z_dot_mps: np.ndarray
+    z_ddot_mps2: np.ndarray
+    F_s_N: np.ndarray
+    diverged: np.ndarray
+
+    @property
+    def s_m(self):
+        return self.u_m + self.w_m
+
+
+def law_extra(e, u, v, Fx):
+    """numpy twin of suspension.h packmj_law_extra; e: dict-like of EFX arrays or (10,) vector."""
+    F0, dk, knee, mu, vs = (e[..., EFX.index(k)] for k in ("F0", "dk", "knee", "mu", "vs"))
+    f = F0 - dk * np.maximum(u - knee, 0.0)
+    return f - mu * np.sqrt(Fx * Fx + 1.0) * np.tanh(v / vs)
+
+
+def _accel_fx(theta, m, f, e, tissue, lateral, x):
+    u, v, w, wd, z, zd = x
+    A0, kw, Ayz, Ox, C0, Czs, kz, B0, Bs, Bz, Oy, Oz = f
+    a1, a2, a3, b1, b2, b3, c1, c2, c3 = theta.T
+    s, sd = w + u, wd + v
+    E, D = signed_cubic(a1, a2, a3, u), signed_cubic(b1, b2, b3, v)
+    Fx = m * (B0 + Bs * s + Bz * z + 2.0 * Oy * zd - 2.0 * Oz * sd)
+    Fl = law_extra(e, u, v, Fx)
+    Y = Ayz * z - 2.0 * Ox * zd
+    if not tissue:
+        udd = solve_cubic_accel(-(E + D) + Fl - m * (A0 - kw * u + Y), m + c1, c2, c3)
+        Fs = -(E + D + signed_cubic(c1, c2, c3, udd)) + Fl
+        wdd = np.zeros_like(udd)
+    else:
+        kt, ct, mc = e[:, 0], e[:, 1], e[:, 2]
+        mr = m * mc / (m + mc)
+        T = kt * w + ct * wd
+        udd = solve_cubic_accel(-(E + D) + Fl + mr * (kw * u - Y + T / mc), mr + c1, c2, c3)
+        Fs = -(E + D + signed_cubic(c1, c2, c3, udd)) + Fl
+        wdd = (-T - Fs) / mc - A0 + kw * w
+    zdd = (-(e[:, 3] * z + e[:, 4] * zd) / m - (C0 + Czs * s - kz * z + 2.0 * Ox * sd)) if lateral \
+        else np.zeros_like(udd)
+    return np.array([v, udd, wd, wdd, zd, zdd]), Fs
+
+
+def integrate_effects(theta, mass_kg, forcing, dt_s, x0, efx, *, tissue: bool, lateral: bool,
+                      native: bool | None = None) -> EffectRun:
+    """RK4 of B parameter sets through one trunk motion with effects (see "With effects" above).
+
+    theta (B,9); mass_kg (B,) or scalar (the real mass); forcing (12, 2n+1) on the half-step grid, shared;
+    dt_s scalar; x0 (B,6); efx (B,10) (EFX layout); tissue, lateral: whether those DOF exist.
+    """
+    theta = np.atleast_2d(np.asarray(theta, dtype=float))
+    B = theta.shape[0]
+    F = np.ascontiguousarray(forcing, dtype=float)
+    if F.ndim != 2 or F.shape[0] != len(FORCING_ROWS) or F.shape[1] % 2 != 1 or F.shape[1] < 3:
+        raise PackmjError(f"chain: effect forcing must be (12, 2 n + 1), got {F.shape}")
+    n = (F.shape[1] - 1) // 2
+    m = np.ascontiguousarray(np.broadcast_to(np.asarray(mass_kg, dtype=float), (B,)))
+    X0 = np.ascontiguousarray(np.broadcast_to(np.asarray(x0, dtype=float), (B, 6)))
+    E = np.ascontiguousarray(np.broadcast_to(np.asarray(efx, dtype=float), (B, len(EFX))))
+    lib = None
+    if native is not False:
+        from .native import load_chain
+
+        lib = load_chain()
+        if lib is None and native:
+            raise PackmjError("the compiled chain integrator is not available")
+    if lib is not None:
+        import ctypes
+
+        dp = ctypes.POINTER(ctypes.c_double)
+        th = np.ascontiguousarray(theta)
+        out = np.empty((10, B, n + 1))
+        div = np.zeros(B, dtype=np.int32)
+        lib.packmj_chain_fx(B, n, th.ctypes.data_as(dp), m.ctypes.data_as(dp), F.ctypes.data_as(dp), float(dt_s),
+                            X0.ctypes.data_as(dp), E.ctypes.data_as(dp), int(tissue), int(lateral),
+                            out.ctypes.data_as(dp), div.ctypes.data_as(ctypes.POINTER(ctypes.c_int)))
+    else:
+        out, div = _integrate_effects_np(theta, m, F, float(dt_s), X0, E, tissue, lateral, n)
+    diverged = div.astype(bool)
+    if diverged.any():
+        out[:, diverged] = np.nan
+    return EffectRun(*out, diverged=diverged)
+
+
+def _integrate_effects_np(theta, m, F, h, X0, E, tissue, lateral, n):
+    B = len(m)
+    x = X0.T.copy()
+    out = np.empty((10, B, n + 1))
+    div = np.zeros(B, dtype=np.int32)
+    for i in range(n + 1):
+        j = 2 * i
+        k1, Fs = _accel_fx(theta, m, F[:, j], E, tissue, lateral, x)
+        out[:, :, i] = [x[0], x[1], k1[1], x[2], x[3], k1[3], x[4], x[5], k1[5], Fs]
+        if i == n:
+            break
+        k2, _ = _accel_fx(theta, m, F[:, j + 1], E, tissue, lateral, x + 0.5 * h * k1)
+        k3, _ = _accel_fx(theta, m, F[:, j + 1], E, tissue, lateral, x + 0.5 * h * k2)
+        k4, _ = _accel_fx(theta, m, F[:, j + 2], E, tissue, lateral, x + h * k3)
+        x = x + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        bad = ~((np.abs(x[0] + x[2]) <= U_LIMIT_M) & (np.abs(x[4]) <= U_LIMIT_M))
+        if bad.any():
+            div[bad] = 1
+            x[:, bad] = 0.0
+    return out, div

@@ -202,15 +202,25 @@ def _parse_runs(text: str) -> list[tuple[float, float]]:
     return runs
 
 
+def _core_pack(path, command: str):
+    """A pack file for the rig and identification commands, which cover the paper's nine parameters only."""
+    from .pack import load_pack
+
+    pack = load_pack(path)
+    if pack.effects:
+        raise PackmjError(f"{path}: [effects.{pack.effects[0].name}]: {command} covers the paper's model (the nine "
+                          "suspension parameters) only; give a pack file without [effects] (packmj discover fits effects)")
+    return pack
+
+
 def cmd_rig_simulate(args) -> int:
     from .chain import Tissue
-    from .pack import load_pack
     from .rig import RigSetup, default_runs, simulate_rig, write_rig_data
 
     out = Path(args.out)
     if not out.parent.exists():
         raise PackmjError(f"{out}: output folder {out.parent} does not exist")
-    pack = load_pack(args.pack)
+    pack = _core_pack(args.pack, "packmj rig simulate")
     _finite("--noise", args.noise, 0.0, 0.5, "a sensor noise of 0-0.5 (fraction of each channel's RMS)")
     _finite("--rate", args.rate, 20.0, 1e5, "a sample rate of 20-100000 Hz")
     tissue = None
@@ -237,13 +247,12 @@ def cmd_rig_simulate(args) -> int:
 
 def cmd_identify_rig(args) -> int:
     from .identify import identify_rig_harmonic, identify_rig_time_domain, report_text, write_fit
-    from .pack import load_pack
     from .rig import read_rig_data
 
     _output_path(args.out)
     fix = _parse_fix(args.fix)
     data = read_rig_data(args.rigdata)
-    base = load_pack(args.pack) if args.pack else None
+    base = _core_pack(args.pack, "packmj identify rig") if args.pack else None
     hb = identify_rig_harmonic(data, base=base, fix=fix)
     td = identify_rig_time_domain(data, start=hb, fix=fix)
     fit, other = (hb, td) if args.method == "harmonic" else (td, hb)
@@ -256,13 +265,12 @@ def cmd_identify_rig(args) -> int:
 def cmd_identify_gait(args) -> int:
     from .identify import gait_series, identify_gait, report_text, write_fit
     from .markermap import load_marker_map
-    from .pack import load_pack
     from .rig import read_rig_data
     from .trial import load_trial
 
     _output_path(args.out)
     fix = _parse_fix(args.fix)
-    pack = load_pack(args.pack)
+    pack = _core_pack(args.pack, "packmj identify gait")
     if not pack.markers_m:
         raise PackmjError(f"{args.pack}: no [pack.markers]: gait identification needs the measured pack motion")
     mm = load_marker_map(args.markers)

@@ -90,8 +90,9 @@ def measure_pack(pack: Pack, trunk: TrunkMotion, marker_world_m: np.ndarray, lab
     """Measured pack channels from filtered pack marker positions marker_world_m (N,K,3), paper frame.
 
     labels: the K marker labels, each in ``pack.markers_m``. trunk: the measured trunk motion on the same
-    sample times.
+    sample times. A pack with ``mass_error`` is measured with its real mass (Pack.resolved).
     """
+    pack = pack.resolved()
     local = dict(pack.markers_m)
     try:
         local_m = np.array([local[k] for k in labels], dtype=float)

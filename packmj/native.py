@@ -24,7 +24,8 @@ from pathlib import Path
 
 import mujoco
 
-ABI = 2
+ABI = 3
+CHAIN_ABI = 2
 
 
 class DriveCtx(ctypes.Structure):
@@ -43,6 +44,14 @@ class DriveCtx(ctypes.Structure):
         ("M", ctypes.POINTER(ctypes.c_double)),
         ("status", ctypes.c_int),
         ("u_ddot", ctypes.c_double),
+        ("nfree", ctypes.c_int),
+        ("free_dof", ctypes.c_int * 3),
+        ("free_qpos", ctypes.c_int * 3),
+        ("tissue", ctypes.c_int),
+        ("lateral", ctypes.c_int),
+        ("trunk_body", ctypes.c_int),
+        ("pack_body", ctypes.c_int),
+        ("efx", ctypes.c_double * 10),
     ]
 
 
@@ -119,11 +128,14 @@ def load_chain() -> ctypes.CDLL | None:
         warnings.warn(f"packmj: compiled chain integrator unavailable ({e}); using numpy (slower)",
                       RuntimeWarning, stacklevel=2)
         return None
-    if lib.packmj_chain_abi() != 1:
+    if lib.packmj_chain_abi() != CHAIN_ABI:
         return None
     dp, ip = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
     lib.packmj_chain.restype = ctypes.c_int
     lib.packmj_chain.argtypes = [ctypes.c_int, ctypes.c_int, dp, dp, dp, dp, dp, dp, dp, dp, ip]
+    lib.packmj_chain_fx.restype = ctypes.c_int
+    lib.packmj_chain_fx.argtypes = [ctypes.c_int, ctypes.c_int, dp, dp, dp, ctypes.c_double, dp, dp, ctypes.c_int,
+                                    ctypes.c_int, dp, ip]
     return lib
 
 

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .effects import effects_from_dict, effects_to_toml
 from .errors import PackmjError
 
 #: Standard gravity used by both engines, m/s^2 (the paper does not state its value).
@@ -94,6 +95,8 @@ class Pack:
     #: Pack markers: (label, (x, y, z)) in the pack frame relative to the pack CoM, m (``[pack.markers]``).
     markers_m: tuple[tuple[str, tuple[float, float, float]], ...] = ()
     markers_declared: bool = field(default=False, compare=False)  # the file had a [pack.markers] table
+    #: Effects beyond the paper's model (``[effects]``, packmj.effects), in catalogue order.
+    effects: tuple = ()
 
     def __post_init__(self):
         object.__setattr__(self, "mass_kg", _floats(self.mass_kg, "[pack] mass_kg", self.source))
@@ -123,6 +126,22 @@ class Pack:
     def marker_local_m(self) -> np.ndarray:
         """Pack marker positions in the pack frame relative to the pack CoM, (K, 3)."""
         return np.array([v for _, v in self.markers_m], dtype=float).reshape(-1, 3)
+
+    def effect(self, name: str):
+        """The effect of that name, or None."""
+        return next((e for e in self.effects if e.name == name), None)
+
+    def resolved(self) -> "Pack":
+        """The pack as simulated and measured: ``mass_error`` folded into the mass (mass_kg + dm_kg)."""
+        me = self.effect("mass_error")
+        if me is None:
+            return self
+        return replace(self, mass_kg=self.mass_kg + me["dm_kg"],
+                       effects=tuple(e for e in self.effects if e.name != "mass_error"))
+
+    def without_effects(self) -> "Pack":
+        """The paper's model of this pack (the stated mass, no effects)."""
+        return replace(self, effects=())
 
     def with_suspension(self, **kw) -> "Pack":
         """A copy with some suspension tuples replaced, e.g. ``pack.with_suspension(c=(0.8, 0, 0))``."""
@@ -225,6 +244,13 @@ def validate_pack(p: Pack) -> None:
     for k, v in p.markers_m:
         if len(v) != 3 or not all(math.isfinite(x) for x in v) or max(abs(x) for x in v) > 2.0:
             bad(f"[pack.markers] {k} = {list(v)} m", "expected 3 finite coordinates within 2 m of the pack CoM")
+    me = p.effect("mass_error")
+    if me is not None and p.mass_kg + me["dm_kg"] <= 0:
+        bad(f"[effects.mass_error] dm_kg = {me['dm_kg']}", f"the real mass {p.mass_kg + me['dm_kg']:g} kg must be > 0")
+    bl = p.effect("bilinear_stiffness")
+    if bl is not None and a1 + bl["dk_N_per_m"] <= 0:
+        bad(f"[effects.bilinear_stiffness] dk_N_per_m = {bl['dk_N_per_m']}",
+            f"a1 + dk = {a1 + bl['dk_N_per_m']:g} N/m must be > 0 (the suspension must resist above the knee)")
     if p.markers_declared and not labels:
         bad("[pack.markers]", "is empty; list at least 3 markers (label = [x, y, z]) or leave the table out")
     if 0 < len(labels) < 3:
@@ -262,9 +288,10 @@ def _as_triple(v, where: str) -> tuple[float, float, float]:
 
 def pack_from_dict(doc: dict, source: str = "<pack>") -> Pack:
     """Build a Pack from the parsed TOML document; unknown sections and keys are errors."""
-    extra = set(doc) - {"pack", "suspension"}
+    extra = set(doc) - {"pack", "suspension", "effects"}
     if extra:
-        raise PackmjError(f"{source}: unknown section [{sorted(extra)[0]}]; expected [pack] and [suspension]")
+        raise PackmjError(f"{source}: unknown section [{sorted(extra)[0]}]; expected [pack], [suspension] and "
+                          "optionally [effects]")
     for sec, keys in (("pack", _PACK_KEYS), ("suspension", _SUSP_KEYS)):
         if sec not in doc or not isinstance(doc[sec], dict):
             raise PackmjError(f"{source}: missing section [{sec}]")
@@ -291,6 +318,7 @@ def pack_from_dict(doc: dict, source: str = "<pack>") -> Pack:
         source=source,
         markers_m=markers,
         markers_declared="markers" in pk,
+        effects=effects_from_dict(doc.get("effects", {}), source),
     )
 
 
@@ -341,6 +369,7 @@ def pack_to_toml(p: Pack, header: str = "") -> str:
     if p.markers_m:
         lines += ["", "[pack.markers]  # label = [x, y, z]: pack frame, relative to the pack CoM, m"]
         lines += [f"{_toml_key(k)} = {row(v)}" for k, v in p.markers_m]
+    lines += effects_to_toml(p.effects)
     return "\n".join(lines) + "\n"
 
 

@@ -90,12 +90,27 @@ class ReplayResult:
         return bool(self.mean_meas)
 
 
-def _initial_state(pack: Pack, trial: Trial, meas: MeasuredPack | None) -> tuple[float, float, str]:
-    if meas is not None:
-        return float(meas.u_m[0]), float(meas.u_dot_mps[0]), "measured u, u_dot at the first sample"
-    R0 = trial.trunk.samples.R_trunk_to_world[0]
-    g_y = float(R0[:, 1] @ np.array([0.0, -G_MPS2, 0.0]))
-    return pack.static_sag_m(g_y), 0.0, "static sag at the first sample"
+def _initial_state(pack: Pack, trial: Trial, meas: MeasuredPack | None) -> tuple[tuple, str]:
+    """Engine state at the first sample: measured (the pack's slide, and its lateral position for
+    lateral_slide; the tissue at its static deflection) or static."""
+    from .analytic import gravity_pack, static_state
+
+    g_p = gravity_pack(trial.trunk.samples.R_trunk_to_world[:1])[0]
+    if meas is None:
+        return static_state(pack, g_p), "static state at the first sample"
+    x = list(static_state(pack, g_p))
+    s0, sd0 = float(meas.u_m[0]), float(meas.u_dot_mps[0])
+    k = 2
+    if pack.effect("tissue_compliance") is not None:
+        s0 -= x[2]
+        k = 4
+    x[0], x[1] = s0, sd0
+    if pack.effect("lateral_slide") is not None:
+        from scipy.interpolate import CubicSpline
+
+        z = meas.r_m[:, 2] - pack.d_m[2]
+        x[k], x[k + 1] = float(z[0]), float(CubicSpline(trial.time_s, z)(trial.time_s[0], 1))
+    return tuple(x), "measured pack state at the first sample" + (" (tissue at its static deflection)" if k == 4 else "")
 
 
 def _strides(trial: Trial) -> list[dict]:
@@ -120,7 +135,8 @@ def _steady_run(pack: Pack, trial: Trial, c0, engine: str) -> tuple[np.ndarray, 
     resp = ss.response
     j = int(np.searchsorted(t, c0.end_s - LEAD_S))
     lead = c0.end_s - t[j]
-    x0 = (float(resp.u_m[j]), float(resp.u_dot_mps[j]))
+    x0 = tuple(float(v) for v in resp.state[j]) if resp.state is not None else (float(resp.u_m[j]),
+                                                                                 float(resp.u_dot_mps[j]))
     dt = 1.0 / trial.rate_hz
     t_start = max(c0.start_s - lead, trial.time_s[0])
     tt = t_start + dt * np.arange(int(np.floor((trial.time_s[-1] - t_start) / dt + 1e-9)) + 1)
@@ -138,8 +154,8 @@ def replay_trial(trial: Trial, pack: Pack, *, engine: str = "mujoco", cycle_side
     where = str(trial.path)
     meas = measure_pack(pack, trial.trunk, trial.pack_markers_m(), trial.pack_labels, where=where) \
         if trial.has_pack_markers else None
-    u0, v0, how = _initial_state(pack, trial, meas)
-    sim = make_engine(pack, trial.trunk, engine).run(u0, v0)
+    x0, how = _initial_state(pack, trial, meas)
+    sim = make_engine(pack, trial.trunk, engine).run(*x0)
     sim.info["initial_state"] = how
     cycles, rejected = cyc.find_cycles(trial.events, side=cycle_side, t_start_s=trial.time_s[0] - 1e-6,
                                        t_end_s=trial.time_s[-1] + 1e-6, return_rejected=True)

@@ -20,6 +20,9 @@ OUTPUT_COLUMNS = (
 )
 #: Extra columns: the split of Fp_y_N into its suspension parts (they sum to Fp_y_N).
 SPLIT_COLUMNS = ("Fp_y_elastic_N", "Fp_y_damping_N", "Fp_y_inertial_N")
+#: Columns that follow for a pack with effects: the law effects' part of Fp_y_N (preload, friction; the
+#: bilinear stiffness is in Fp_y_elastic_N), the tissue deflection w and the lateral slide z.
+EFFECT_COLUMNS = ("Fp_y_effects_N", "w_tissue_m", "z_lateral_m")
 
 
 @dataclass(frozen=True)
@@ -45,22 +48,29 @@ class PackResponse:
     Fp_y_damping_N: np.ndarray
     Fp_y_inertial_N: np.ndarray
     info: dict = field(default_factory=dict, compare=False)
+    #: Packs with effects (packmj.effects): the engine state (N, 2 + 2 k) = (u, u_dot[, w, w_dot][, z, z_dot]),
+    #: u the suspension's own slide (u_m above is the pack's whole slide s = w + u), and EFFECT_COLUMNS.
+    state: np.ndarray | None = None
+    extra: dict = field(default_factory=dict)
 
     @property
-    def final_state(self) -> tuple[float, float]:
-        """(u_m, u_dot_mps) at the last sample."""
+    def final_state(self) -> tuple[float, ...]:
+        """The engine state at the last sample: (u_m, u_dot_mps), more with effect DOF (see ``state``)."""
+        if self.state is not None:
+            return tuple(float(x) for x in self.state[-1])
         return float(self.u_m[-1]), float(self.u_dot_mps[-1])
 
     def columns(self) -> dict[str, np.ndarray]:
-        """Every output column by name (OUTPUT_COLUMNS then SPLIT_COLUMNS)."""
+        """Every output column by name (OUTPUT_COLUMNS, SPLIT_COLUMNS, then any EFFECT_COLUMNS)."""
         out = channel_columns(self)
         out.update(Fp_y_elastic_N=self.Fp_y_elastic_N, Fp_y_damping_N=self.Fp_y_damping_N,
                    Fp_y_inertial_N=self.Fp_y_inertial_N)
+        out.update({k: self.extra[k] for k in EFFECT_COLUMNS if k in self.extra})
         return out
 
     def to_frame(self) -> pd.DataFrame:
         cols = self.columns()
-        return pd.DataFrame({k: cols[k] for k in OUTPUT_COLUMNS + SPLIT_COLUMNS})
+        return pd.DataFrame({k: cols[k] for k in OUTPUT_COLUMNS + SPLIT_COLUMNS + EFFECT_COLUMNS if k in cols})
 
 
 def channel_columns(r) -> dict[str, np.ndarray]:

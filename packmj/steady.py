@@ -35,7 +35,7 @@ class SteadyState:
     """Periodic solution over one cycle and how it was found."""
 
     response: PackResponse  # the cycle whose end state equals its start state within tol
-    x0: tuple[float, float]  # (u_m, u_dot_mps) at the cycle start
+    x0: tuple[float, ...]  # (u_m, u_dot_mps[, effect DOF]) at the cycle start (engine state)
     cycles: int  # engine cycles simulated, the last one included
     residual: float  # max |P(x0) - x0| of the returned cycle
     method: str
@@ -47,8 +47,8 @@ class SteadyState:
 
 
 def _state_distance(x, y) -> float:
-    """Max-norm distance of two pack states (u_m, u_dot_mps)."""
-    return max(abs(x[0] - y[0]), abs(x[1] - y[1]))
+    """Max-norm distance of two pack states (u_m, u_dot_mps[, the effect DOF's q, q_dot])."""
+    return float(np.max(np.abs(np.asarray(x, float) - np.asarray(y, float))))
 
 
 def _residual(resp: PackResponse, x0) -> float:
@@ -57,12 +57,14 @@ def _residual(resp: PackResponse, x0) -> float:
 
 def _finish(resp, x0, cycles, res, method, hist) -> SteadyState:
     resp.info.update(steady_state_method=method, steady_state_cycles=cycles, steady_state_residual=res)
-    return SteadyState(resp, (float(x0[0]), float(x0[1])), cycles, res, method, tuple(hist))
+    return SteadyState(resp, tuple(float(v) for v in x0), cycles, res, method, tuple(hist))
 
 
 def steady_state_paper(engine, *, tol: float = STEADY_TOL, max_cycles: int = 500) -> SteadyState:
     """The paper's method: from rest, repeat the cycle until its start and end states agree within tol."""
-    x = (0.0, 0.0)
+    from .effects import state_size
+
+    x = (0.0,) * state_size(engine.pack.effects)
     hist = []
     for k in range(1, max_cycles + 1):
         resp = engine.run(*x)
@@ -103,6 +105,8 @@ def monodromy(pack: Pack, trunk: TrunkMotion, resp: PackResponse) -> np.ndarray:
 def steady_state_shooting(engine, *, tol: float = STEADY_TOL, max_cycles: int = 30) -> SteadyState:
     """Newton shooting on the cycle map with the monodromy Jacobian; see the module docstring."""
     pack, trunk = engine.pack, engine.trunk
+    if pack.effects:
+        return _shooting_fd(engine, tol=tol, max_cycles=max_cycles)
     A0, _ = forcing_terms(pack, trunk.samples)
     A0 = A0[:-1]  # one period: the last sample repeats the first
     x = np.array([pack.static_sag_m(-float(np.mean(A0))), 0.0])  # static sag under the mean load
@@ -123,3 +127,40 @@ def steady_state_shooting(engine, *, tol: float = STEADY_TOL, max_cycles: int = 
         x = x - np.linalg.solve(J, F)
     raise PackmjError(f"steady state (shooting): no periodic solution after {max_cycles} cycles "
                       f"(last residual {hist[-1]:.3g}, tolerance {tol:g}); is the suspension damped (b1 > 0)?")
+
+
+def _shooting_fd(engine, *, tol: float, max_cycles: int) -> SteadyState:
+    """Shooting for a pack with effects: Newton on the cycle map with a forward-difference Jacobian (one extra
+    cycle per state component), from the static state under the cycle's mean gravity and trunk acceleration."""
+    from .analytic import gravity_pack, static_state
+
+    pack, trunk = engine.pack, engine.trunk
+    ks = trunk.samples
+    g_eff = np.mean(gravity_pack(ks.R_trunk_to_world)[:-1] - ks.acc_trunk_mps2[:-1], axis=0)
+    x = np.array(static_state(pack, g_eff))
+    n = len(x)
+    max_cycles = max(max_cycles, 8 * (n + 1))
+    scale = np.where(np.arange(n) % 2 == 0, 1e-6, 1e-5)  # m for positions, m/s for velocities
+    hist, cycles = [], 0
+    best = None
+    while cycles < max_cycles:
+        resp = engine.run(*x)
+        cycles += 1
+        F = np.array(resp.final_state) - x
+        res = float(np.max(np.abs(F)))
+        hist.append(res)
+        if res < tol:
+            return _finish(resp, x, cycles, res, "shooting", hist)
+        if best is not None and res > best[0]:
+            x = best[1] + 0.5 * (x - best[1])
+            continue
+        best = (res, x.copy())
+        J = np.empty((n, n))
+        for i in range(n):
+            dx = np.zeros(n)
+            dx[i] = scale[i]
+            J[:, i] = (np.array(engine.run(*(x + dx)).final_state) - (x + dx) - F) / scale[i]
+            cycles += 1
+        x = x - np.linalg.solve(J, F)
+    raise PackmjError(f"steady state (shooting): no periodic solution after {max_cycles} cycles "
+                      f"(last residual {hist[-1]:.3g}, tolerance {tol:g}); is every effect damped?")

@@ -68,12 +68,15 @@ class CoreTruth:
     engine: str = "mujoco"
 
     def run(self, trunk: TrunkMotion, x0=None) -> TruthRun:
+        from .analytic import gravity_pack, static_state
+
         s = trunk.samples
         if x0 is None:
-            g_y = float(s.R_trunk_to_world[0][:, 1] @ np.array([0.0, -G_MPS2, 0.0]))
-            x0 = (self.pack.static_sag_m(g_y), 0.0)
+            x0 = static_state(self.pack, gravity_pack(s.R_trunk_to_world[:1])[0])
         resp = make_engine(self.pack, trunk, self.engine).run(*x0)
         r = self.pack.d_m[None, :] + resp.u_m[:, None] * np.array([0.0, 1.0, 0.0])
+        if "z_lateral_m" in resp.extra:
+            r[:, 2] += resp.extra["z_lateral_m"]
         pos = s.pos_m + np.einsum("nij,nj->ni", s.R_trunk_to_world, r)
         return TruthRun(response=resp, pack_pos_m=pos, R_pack_to_world=s.R_trunk_to_world)
 
@@ -254,7 +257,10 @@ def truth_frame(st: SynthTrial) -> pd.DataFrame:
 
 
 def write_synth(st: SynthTrial, out_dir: str | Path, *, name: str = "trial") -> dict[str, Path]:
-    """Write DIR/<name>.c3d, DIR/markers.toml, DIR/pack.toml, DIR/truth.csv, DIR/synth.json; returns the paths."""
+    """Write DIR/<name>.c3d, DIR/markers.toml, DIR/pack.toml, DIR/truth.csv, DIR/synth.json; returns the paths.
+
+    pack.toml is the pack as stated to the user: the paper's model without the truth's [effects] (and its
+    stated mass); a truth with effects is written beside it as DIR/truth_pack.toml."""
     out = Path(out_dir)
     if not out.is_dir():
         raise PackmjError(f"{out}: output folder does not exist")
@@ -265,10 +271,17 @@ def write_synth(st: SynthTrial, out_dir: str | Path, *, name: str = "trial") -> 
     info = {"rate_hz": st.markers.rate_hz, "frames": int(len(st.markers.time_s)), "labels": list(st.markers.labels),
             "events": [e.__dict__ for e in st.markers.events], "source_time_offset_s": st.time_offset_s,
             "missing_samples": int(np.isnan(st.markers.xyz_m[..., 0]).sum())}
+    writers = {}
+    if st.pack.effects:
+        paths["truth_pack"] = out / "truth_pack.toml"
+        writers[paths["truth_pack"]] = lambda tmp: Path(tmp).write_text(
+            pack_to_toml(st.pack, "virtual-lab truth: the stated pack plus the hidden [effects]"), encoding="utf-8")
     write_all_atomic({
+        **writers,
         paths["c3d"]: lambda tmp: write_c3d(tmp, st.markers),
         paths["markers"]: lambda tmp: Path(tmp).write_text(st.marker_map_toml, encoding="utf-8"),
-        paths["pack"]: lambda tmp: Path(tmp).write_text(pack_to_toml(st.pack, header), encoding="utf-8"),
+        paths["pack"]: lambda tmp: Path(tmp).write_text(pack_to_toml(st.pack.without_effects(), header),
+                                                        encoding="utf-8"),
         paths["truth"]: lambda tmp: df.to_csv(tmp, index=False, float_format="%.17g"),
         paths["info"]: lambda tmp: Path(tmp).write_text(json.dumps(info, indent=1), encoding="utf-8"),
     })

@@ -10,7 +10,7 @@
 
 #define U_LIMIT 0.5
 
-int packmj_chain_abi(void) { return 1; }
+int packmj_chain_abi(void) { return 2; }
 
 #define cubic packmj_signed_cubic
 #define solve packmj_solve_cubic
@@ -68,6 +68,74 @@ int packmj_chain(int B, int n, const double *theta, const double *mass, const do
                 if (!diverged[b]) ++nd;
                 diverged[b] = 1;
                 u = 0.0; v = 0.0;
+            }
+        }
+    }
+    return nd;
+}
+
+/* ------------------------------------------------------------------------------------------- with effects
+ * State (u, v, w, wd, z, zd): suspension slide u, tissue deflection w (y_t), lateral slide z (z_t); the pack
+ * slides s = w + u along y_t. Forcing F: 12 rows of 2n+1 half-step values shared by all members, in the order
+ * of chain.FORCING_ROWS (A0 kw Ayz Ox C0 Czs kz B0 Bs Bz Oy Oz). Equations: chain.py, "With effects". */
+enum { F_A0, F_KW, F_AYZ, F_OX, F_C0, F_CZS, F_KZ, F_B0, F_BS, F_BZ, F_OY, F_OZ, NFORCE };
+
+static void accel_fx(const double *th, double m, const double *F, long j, long N2, const double *e, int tissue,
+                     int lateral, const double *x, double *a, double *Fs_out) {
+    double f[NFORCE];
+    for (int k = 0; k < NFORCE; ++k) f[k] = F[k * N2 + j];
+    double u = x[0], v = x[1], w = x[2], wd = x[3], z = x[4], zd = x[5];
+    double s = w + u, sd = wd + v;
+    double E = cubic(th[0], th[1], th[2], u), D = cubic(th[3], th[4], th[5], v);
+    double Fx = m * (f[F_B0] + f[F_BS] * s + f[F_BZ] * z + 2.0 * f[F_OY] * zd - 2.0 * f[F_OZ] * sd);
+    double Fl = packmj_law_extra(e, u, v, Fx);
+    double Y = f[F_AYZ] * z - 2.0 * f[F_OX] * zd;
+    double udd, wdd = 0.0, Fs;
+    if (!tissue) {
+        udd = solve(-(E + D) + Fl - m * (f[F_A0] - f[F_KW] * u + Y), m + th[6], th[7], th[8]);
+        Fs = -(E + D + cubic(th[6], th[7], th[8], udd)) + Fl;
+    } else {
+        double mc = e[PACKMJ_MC], mr = m * mc / (m + mc), T = e[PACKMJ_KT] * w + e[PACKMJ_CT] * wd;
+        udd = solve(-(E + D) + Fl + mr * (f[F_KW] * u - Y + T / mc), mr + th[6], th[7], th[8]);
+        Fs = -(E + D + cubic(th[6], th[7], th[8], udd)) + Fl;
+        wdd = (-T - Fs) / mc - f[F_A0] + f[F_KW] * w;
+    }
+    double zdd = 0.0;
+    if (lateral)
+        zdd = -(e[PACKMJ_KZ] * z + e[PACKMJ_CZ] * zd) / m - (f[F_C0] + f[F_CZS] * s - f[F_KZ] * z + 2.0 * f[F_OX] * sd);
+    a[0] = v; a[1] = udd; a[2] = wd; a[3] = wdd; a[4] = zd; a[5] = zdd;
+    if (Fs_out) *Fs_out = Fs;
+}
+
+/* out: 10 blocks of B*(n+1) doubles (u v udd w wd wdd z zd zdd Fs). Returns the number of diverged members. */
+int packmj_chain_fx(int B, int n, const double *theta, const double *mass, const double *F, double h,
+                    const double *x0, const double *efx, int tissue, int lateral, double *out, int *diverged) {
+    int nd = 0;
+    long N1 = (long)n + 1, N2 = 2L * n + 1;
+    for (int b = 0; b < B; ++b) {
+        const double *th = theta + 9L * b, *e = efx + (long)PACKMJ_NEFX * b;
+        double m = mass[b], x[6], k1[6], k2[6], k3[6], k4[6], y[6], Fs;
+        for (int i = 0; i < 6; ++i) x[i] = x0[6L * b + i];
+        double *o[10];
+        for (int k = 0; k < 10; ++k) o[k] = out + ((long)k * B + b) * N1;
+        diverged[b] = 0;
+        for (long i = 0; i <= n; ++i) {
+            long j = 2 * i;
+            accel_fx(th, m, F, j, N2, e, tissue, lateral, x, k1, &Fs);
+            o[0][i] = x[0]; o[1][i] = x[1]; o[2][i] = k1[1]; o[3][i] = x[2]; o[4][i] = x[3]; o[5][i] = k1[3];
+            o[6][i] = x[4]; o[7][i] = x[5]; o[8][i] = k1[5]; o[9][i] = Fs;
+            if (i == n) break;
+            for (int q = 0; q < 6; ++q) y[q] = x[q] + 0.5 * h * k1[q];
+            accel_fx(th, m, F, j + 1, N2, e, tissue, lateral, y, k2, 0);
+            for (int q = 0; q < 6; ++q) y[q] = x[q] + 0.5 * h * k2[q];
+            accel_fx(th, m, F, j + 1, N2, e, tissue, lateral, y, k3, 0);
+            for (int q = 0; q < 6; ++q) y[q] = x[q] + h * k3[q];
+            accel_fx(th, m, F, j + 2, N2, e, tissue, lateral, y, k4, 0);
+            for (int q = 0; q < 6; ++q) x[q] += h / 6.0 * (k1[q] + 2.0 * k2[q] + 2.0 * k3[q] + k4[q]);
+            if (!(fabs(x[0] + x[2]) <= U_LIMIT && fabs(x[4]) <= U_LIMIT)) {
+                if (!diverged[b]) ++nd;
+                diverged[b] = 1;
+                for (int q = 0; q < 6; ++q) x[q] = 0.0;
             }
         }
     }

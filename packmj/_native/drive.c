@@ -8,13 +8,20 @@
  *   qfrc_applied[pack]  = -(F_pe + F_pd + c2 sgn(x) x^2 + c3 x^3)   (c1 x is in M_pp: joint armature)
  *   qfrc_applied[trunk] = M_tt qacc_t + M_tp x + h_t              (h = qfrc_bias - qfrc_passive)
  * so that MuJoCo's own forward dynamics returns qacc = [qacc_t, x] exactly.
+ *
+ * With effects (packmj/effects.py) the free dofs are the pack slide and, where present, the tissue slide and
+ * the lateral slide (their spring-dampers are MuJoCo joint stiffness/damping, in qfrc_passive). Their rows
+ *   M_ff a_f = b_f - e_p g(a_p),  b_f = -h_f - M_ft qacc_t + e_p (F_law - F_pe - F_pd),  g(x) = c2 sgn(x) x^2 + c3 x^3
+ * are solved by a Schur step: y = M_ff^-1 b_f, v = M_ff^-1 e_p, then (1/v_p) x + g(x) = y_p / v_p for x = a_p
+ * (the same monotone cubic), a_f = y - v g(x). F_law (preload, bilinear, friction) is packmj_law_extra, with the
+ * normal force F_px = m (a_px - g_px) of the pack from the trunk's prescribed acceleration and the state.
  */
 #include <math.h>
 #include <string.h>
 #include <mujoco/mujoco.h>
 #include "suspension.h"
 
-#define PACKMJ_NATIVE_ABI 2
+#define PACKMJ_NATIVE_ABI 3
 
 typedef struct {
   double h;               /* reference grid spacing (half the RK4 step), s; row k is at time k h */
@@ -27,6 +34,12 @@ typedef struct {
   double* M;              /* nv*nv scratch */
   int status;             /* 0 ok, 1 callback time off the reference grid */
   double u_ddot;          /* x of the last evaluation */
+  int nfree;              /* free dofs: 1 (pack slide) + tissue + lateral */
+  int free_dof[3];        /* dof addresses: pack slide first */
+  int free_qpos[3];       /* their qpos addresses */
+  int tissue, lateral;    /* which extra dofs exist: free_dof[1..] in this order */
+  int trunk_body, pack_body;
+  double efx[PACKMJ_NEFX];/* effect parameters (suspension.h layout) */
 } packmj_ctx;
 
 static packmj_ctx* g_ctx = 0;
@@ -39,10 +52,30 @@ int packmj_ctx_size(void) { return (int)sizeof(packmj_ctx); }
 static double signed_cubic(const double* p, double x) { return packmj_signed_cubic(p[0], p[1], p[2], x); }
 #define solve_udd packmj_solve_cubic
 
+/* Normal force on the pack, pack x axis: m (a_px - g_px) from the prescribed trunk acceleration and the state. */
+static double pack_force_x(const mjModel* m, const mjData* d, const packmj_ctx* c, const double* qa) {
+  int bt = c->trunk_body, bp = c->pack_body, t = c->trunk_dof;
+  const double* R = d->xmat + 9 * bt;
+  double dp[3], r[3], at[3], gt[3];
+  for (int i = 0; i < 3; i++) dp[i] = d->xipos[3 * bp + i] - d->xipos[3 * bt + i];
+  for (int i = 0; i < 3; i++) {
+    r[i] = R[i] * dp[0] + R[3 + i] * dp[1] + R[6 + i] * dp[2];
+    at[i] = R[i] * qa[0] + R[3 + i] * qa[1] + R[6 + i] * qa[2];
+    gt[i] = R[i] * m->opt.gravity[0] + R[3 + i] * m->opt.gravity[1] + R[6 + i] * m->opt.gravity[2];
+  }
+  const double* w = d->qvel + t + 3;
+  const double* al = qa + 3;
+  double vy = d->qvel[c->free_dof[0]] + (c->tissue ? d->qvel[c->free_dof[1]] : 0.0);
+  double vz = c->lateral ? d->qvel[c->free_dof[c->nfree - 1]] : 0.0;
+  double wr = w[0] * r[0] + w[1] * r[1] + w[2] * r[2], ww = w[0] * w[0] + w[1] * w[1] + w[2] * w[2];
+  double ax = at[0] + (al[1] * r[2] - al[2] * r[1]) + (w[0] * wr - ww * r[0]) + 2.0 * (w[1] * vz - w[2] * vy);
+  return m->body_mass[bp] * (ax - gt[0]);
+}
+
 static void packmj_control(const mjModel* m, mjData* d) {
   packmj_ctx* c = g_ctx;
   if (!c) return;
-  int nv = m->nv, p = c->pack_dof, t = c->trunk_dof;
+  int nv = m->nv, p = c->pack_dof, t = c->trunk_dof, nf = c->nfree;
   double kf = d->time / c->h;
   long k = lround(kf);
   if (k < 0 || k >= c->nref || fabs(kf - (double)k) > 1e-6) {
@@ -54,13 +87,50 @@ static void packmj_control(const mjModel* m, mjData* d) {
   mj_fullM(m, d, M);
   double u = d->qpos[c->pack_qpos], ud = d->qvel[p];
   double Fe = signed_cubic(c->a, u), Fd = signed_cubic(c->b, ud);
-  double R = -Fe - Fd - (d->qfrc_bias[p] - d->qfrc_passive[p]);
-  for (int j = 0; j < 6; j++) R -= M[p * nv + t + j] * qa[j];
-  double x = solve_udd(R, M[p * nv + p], c->c[1], c->c[2]);
+  double Fl = (nf > 1 || c->efx[PACKMJ_F0] != 0.0 || c->efx[PACKMJ_DK] != 0.0 || c->efx[PACKMJ_MU] != 0.0)
+                  ? packmj_law_extra(c->efx, u, ud, c->efx[PACKMJ_MU] != 0.0 ? pack_force_x(m, d, c, qa) : 0.0)
+                  : 0.0;
+  /* free rows: A = M_ff, b = -h_f - M_ft qa (+ suspension on the pack row) */
+  double A[3][3], b[3], e[3] = {1.0, 0.0, 0.0};
+  for (int i = 0; i < nf; i++) {
+    int di = c->free_dof[i];
+    b[i] = -(d->qfrc_bias[di] - d->qfrc_passive[di]);
+    for (int j = 0; j < 6; j++) b[i] -= M[di * nv + t + j] * qa[j];
+    for (int j = 0; j < nf; j++) A[i][j] = M[di * nv + c->free_dof[j]];
+  }
+  b[0] += Fl - Fe - Fd;
+  double x, af[3];
+  if (nf == 1) {
+    x = solve_udd(b[0], A[0][0], c->c[1], c->c[2]);
+    af[0] = x;
+  } else {
+    /* y = A^-1 b, v = A^-1 e (Gaussian elimination; A is symmetric positive definite) */
+    double y[3], v[3];
+    for (int i = 0; i < nf; i++) { y[i] = b[i]; v[i] = e[i]; }
+    for (int col = 0; col < nf; col++) {
+      double piv = A[col][col];
+      for (int r2 = col + 1; r2 < nf; r2++) {
+        double f = A[r2][col] / piv;
+        for (int j = col; j < nf; j++) A[r2][j] -= f * A[col][j];
+        y[r2] -= f * y[col];
+        v[r2] -= f * v[col];
+      }
+    }
+    for (int i = nf - 1; i >= 0; i--) {
+      for (int j = i + 1; j < nf; j++) { y[i] -= A[i][j] * y[j]; v[i] -= A[i][j] * v[j]; }
+      y[i] /= A[i][i];
+      v[i] /= A[i][i];
+    }
+    x = solve_udd(y[0] / v[0], 1.0 / v[0], c->c[1], c->c[2]);
+    double gx = x * (c->c[1] * fabs(x) + c->c[2] * x * x);
+    for (int i = 0; i < nf; i++) af[i] = y[i] - v[i] * gx;
+    af[0] = x;
+  }
   mju_zero(d->qfrc_applied, nv);
-  d->qfrc_applied[p] = -(Fe + Fd + x * (c->c[1] * fabs(x) + c->c[2] * x * x));
+  d->qfrc_applied[p] = Fl - (Fe + Fd + x * (c->c[1] * fabs(x) + c->c[2] * x * x));
   for (int i = t; i < t + 6; i++) {
-    double f = d->qfrc_bias[i] - d->qfrc_passive[i] + M[i * nv + p] * x;
+    double f = d->qfrc_bias[i] - d->qfrc_passive[i];
+    for (int j = 0; j < nf; j++) f += M[i * nv + c->free_dof[j]] * af[j];
     for (int j = 0; j < 6; j++) f += M[i * nv + t + j] * qa[j];
     d->qfrc_applied[i] = f;
   }
@@ -86,13 +156,16 @@ void packmj_uninstall(void) {
 
 /* Step nstep RK4 steps from the current state. After each step the integrated trunk state is compared with
  * the next reference row (qpos_ref, (nstep+1) x 7): track[0] max position error (m), track[1] max rotation error (rad).
- * Every rec_every steps (u, u_dot) is appended to rec (rec[0:2] = initial state).
- * Returns 0, -1 if the callback saw a time off the reference grid, or i+1 if |u| > u_limit after step i. */
+ * Every rec_every steps (q, q_dot) of every free dof is appended to rec (2 nfree values a row; row 0 = initial
+ * state). Returns 0, -1 if the callback saw a time off the reference grid, or i+1 if a free dof's |q| > u_limit
+ * after step i. */
 int packmj_run(const mjModel* m, mjData* d, packmj_ctx* ctx, int nstep, int rec_every, const double* qpos_ref,
                int trunk_qpos, double u_limit, double* rec, double* track) {
-  int pq = ctx->pack_qpos, pd = ctx->pack_dof, r = 1;
-  rec[0] = d->qpos[pq];
-  rec[1] = d->qvel[pd];
+  int r = 1, nf = ctx->nfree;
+  for (int f = 0; f < nf; f++) {
+    rec[2 * f] = d->qpos[ctx->free_qpos[f]];
+    rec[2 * f + 1] = d->qvel[ctx->free_dof[f]];
+  }
   track[0] = track[1] = 0.0;
   for (int i = 0; i < nstep; i++) {
     d->time = (double)i * 2.0 * ctx->h; /* no accumulated rounding in the clock */
@@ -107,11 +180,13 @@ int packmj_run(const mjModel* m, mjData* d, packmj_ctx* ctx, int nstep, int rec_
     double er = 2.0 * sqrt(qe[1] * qe[1] + qe[2] * qe[2] + qe[3] * qe[3]);
     if (ep > track[0]) track[0] = ep;
     if (er > track[1]) track[1] = er;
-    double u = d->qpos[pq];
-    if (!(fabs(u) <= u_limit)) return i + 1;
+    for (int f = 0; f < nf; f++)
+      if (!(fabs(d->qpos[ctx->free_qpos[f]]) <= u_limit)) return i + 1;
     if ((i + 1) % rec_every == 0) {
-      rec[2 * r] = u;
-      rec[2 * r + 1] = d->qvel[pd];
+      for (int f = 0; f < nf; f++) {
+        rec[2 * nf * r + 2 * f] = d->qpos[ctx->free_qpos[f]];
+        rec[2 * nf * r + 2 * f + 1] = d->qvel[ctx->free_dof[f]];
+      }
       r++;
     }
   }

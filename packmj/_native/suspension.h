@@ -21,4 +21,17 @@ static inline double packmj_solve_cubic(double R, double M, double c2, double c3
   }
   return R < 0 ? -y : y;
 }
+
+/* Effect parameters (packmj/effects.py; the same layout in chain.c, drive.c and chain.py EFX_*). */
+enum { PACKMJ_KT, PACKMJ_CT, PACKMJ_MC, PACKMJ_KZ, PACKMJ_CZ, PACKMJ_MU, PACKMJ_VS, PACKMJ_F0, PACKMJ_DK,
+       PACKMJ_KNEE, PACKMJ_NEFX };
+
+/* The law effects' force on the pack along y_t: strap preload F0, bilinear stiffness dk above the knee,
+ * back friction -mu N tanh(u_dot / vs) with N = sqrt(Fx^2 + 1 N^2) (Fx: force on the pack normal to the back). */
+static inline double packmj_law_extra(const double* e, double u, double v, double Fx) {
+  double f = e[PACKMJ_F0];
+  if (e[PACKMJ_DK] != 0.0 && u > e[PACKMJ_KNEE]) f -= e[PACKMJ_DK] * (u - e[PACKMJ_KNEE]);
+  if (e[PACKMJ_MU] != 0.0) f -= e[PACKMJ_MU] * sqrt(Fx * Fx + 1.0) * tanh(v / e[PACKMJ_VS]);
+  return f;
+}
 #endif
