@@ -3,6 +3,7 @@
 Data flow: trunk pose table -> TrunkMotion (C2 splines) -> engine (MuJoCo or analytic) -> PackResponse.
 """
 
+from .analytic import static_state
 from .errors import PackmjError
 from .gait import WalkingGait, walking_trunk_motion
 from .pack import G_MPS2, Pack, Suspension, default_pack, load_pack, pack_to_toml
@@ -15,5 +16,5 @@ __version__ = "0.1.0"
 __all__ = [
     "G_MPS2", "OUTPUT_COLUMNS", "TRUNK_COLUMNS", "Pack", "PackResponse", "PackmjError", "SteadyState", "Suspension",
     "TrunkMotion", "WalkingGait", "default_pack", "load_pack", "make_engine", "pack_to_toml", "read_trunk_table",
-    "simulate", "steady_state", "walking_trunk_motion", "write_response_csv",
+    "simulate", "static_state", "steady_state", "walking_trunk_motion", "write_response_csv",
 ]

@@ -125,6 +125,32 @@ def cmd_replay(args) -> int:
     return 0
 
 
+def cmd_discover(args) -> int:
+    from .discovery import discover_files, write_discovery
+    from .markermap import load_marker_map
+    from .pack import load_pack
+
+    out = _output_dir(args.out)
+    pack = load_pack(args.pack)
+    mm = load_marker_map(args.markers)
+    if not 1 <= args.max_effects <= 6:
+        raise PackmjError(f"--max-effects {args.max_effects}: expected 1-6")
+    prog = None if args.quiet else (lambda s: print(f"packmj discover: {s}", file=sys.stderr))
+    d, _ = discover_files(args.trials, pack, mm, grf=args.grf, max_effects=args.max_effects, progress=prog)
+    with _NewDir(out):
+        paths = write_discovery(d, out, inputs=list(args.trials) + [args.pack] + ([args.markers] if args.markers else []))
+    js = d.to_json()
+    print(f"packmj discover: {d.n_cycles} cycles from {len(d.trials)} trial(s): {d.effect}"
+          + (f" (effects in order: {', '.join(d.effects)})" if d.effects else ""))
+    print(f"  {d.evidence}")
+    ch = max(js["gap_before"], key=lambda k: js["gap_before"][k] or 0.0)
+    print("  held-out nRMSE before -> after: " + ", ".join(
+        f"{k} {js['gap_before'][k]:.3f} -> {js['gap_after'][k]:.3f}" for k in js["gap_before"]
+        if js["gap_before"][k] is not None and js["gap_after"][k] is not None) + f" (largest gap: {ch})")
+    print(f"wrote {', '.join(str(p) for p in paths.values())}")
+    return 0
+
+
 def cmd_synth(args) -> int:
     from dataclasses import replace
 
@@ -349,6 +375,21 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--cycle-side", choices=("left", "right"), help="gait cycle = heel strike to heel strike of this "
                    "side (default left, or the map's)")
     r.set_defaults(func=cmd_replay)
+
+    dc = sub.add_parser("discover", help="find the effect missing from the model, add it, show the gap shrink",
+                        description="Reads mocap trials with pack markers, a pack file and an optional marker map; "
+                        "compares the model with the measured pack over gait cycles, fits every catalogue effect "
+                        "(and a recalibration) with cross-validation by whole cycles, names the winner (or none, "
+                        "recalibrate, unexplained), adds it and repeats. Writes DIR/discovery.json, "
+                        "DIR/discovery.md (+ discovery_curves.png) and DIR/pack_discovered.toml.")
+    dc.add_argument("trials", nargs="+", metavar="TRIAL")
+    dc.add_argument("--pack", required=True, metavar="PACK.toml")
+    dc.add_argument("--markers", metavar="MAP.toml", help="marker map (default: fallback labels, lab axes detected)")
+    dc.add_argument("--out", required=True, metavar="DIR")
+    dc.add_argument("--grf", action="append", metavar="GRF.mot", help="OpenSim GRF .mot for a TRC trial (repeat)")
+    dc.add_argument("--max-effects", type=int, default=3, help="most effects added, one per round (default 3)")
+    dc.add_argument("--quiet", action="store_true", help="no progress lines")
+    dc.set_defaults(func=cmd_discover)
 
     y = sub.add_parser("synth", help="virtual lab: make a measured trial from trunk motion and a truth pack",
                        description="Reads a truth pack file and a trunk motion source (a real trial with --trunk, "

@@ -269,9 +269,17 @@ def normalise(time_s, values, cycle: Cycle, n_points: int = 101) -> np.ndarray:
     tol = 1e-9 * max(1.0, abs(a), abs(b))
     if a < t[0] - tol or b > t[-1] + tol:
         raise PackmjError(f"cycle {a:.6g}-{b:.6g} s: not covered by time_s {t[0]:.6g}-{t[-1]:.6g} s")
+    finite = np.all(np.isfinite(y.reshape(t.size, -1)), axis=1)
+    i0, i1, tq = _window(t, a, b, n, finite)
+    spline = CubicSpline(t[i0:i1 + 1], y[i0:i1 + 1], axis=0)
+    return spline(tq)
+
+
+def _window(t, a, b, n, finite):
+    """Samples [i0, i1] the spline of normalise uses, and its n query times."""
+    tol = 1e-9 * max(1.0, abs(a), abs(b))
     i0 = max(int(np.searchsorted(t, a + tol, side="right")) - 1, 0)
     i1 = min(int(np.searchsorted(t, b - tol, side="left")), t.size - 1)
-    finite = np.all(np.isfinite(y.reshape(t.size, -1)), axis=1)
     if not np.all(finite[i0:i1 + 1]):
         bad = i0 + int(np.argmin(finite[i0:i1 + 1]))
         raise PackmjError(f"values: NaN/inf at t = {t[bad]:.6g} s inside cycle {a:.6g}-{b:.6g} s")
@@ -281,9 +289,19 @@ def normalise(time_s, values, cycle: Cycle, n_points: int = 101) -> np.ndarray:
         if i1 < t.size - 1 and finite[i1 + 1]:
             i1 += 1
     tq = a + (b - a) * np.linspace(0.0, 1.0, n)
-    tq = np.clip(tq, t[i0], t[i1])  # within tol of the covered span
-    spline = CubicSpline(t[i0:i1 + 1], y[i0:i1 + 1], axis=0)
-    return spline(tq)
+    return i0, i1, np.clip(tq, t[i0], t[i1])  # within tol of the covered span
+
+
+def normaliser(time_s, cycle: Cycle, n_points: int = 101) -> tuple[slice, np.ndarray]:
+    """The linear map of ``normalise`` for series finite around the cycle: (window, W) such that
+    normalise(time_s, y, cycle) equals W @ y[window] (the spline is linear in the data). For resampling many
+    series on one cycle."""
+    t = np.asarray(time_s, dtype=float)
+    a, b = float(cycle.start_s), float(cycle.end_s)
+    normalise(t, np.zeros(t.size), cycle, n_points)  # the same checks
+    i0, i1, tq = _window(t, a, b, int(n_points), np.ones(t.size, dtype=bool))
+    W = CubicSpline(t[i0:i1 + 1], np.eye(i1 - i0 + 1), axis=0)(tq)
+    return slice(i0, i1 + 1), W
 
 
 def ensemble(curves) -> tuple[np.ndarray, np.ndarray]:

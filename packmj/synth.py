@@ -213,6 +213,7 @@ def _slice_run(run: TruthRun, i0: int) -> TruthRun:
     r = run.response
     cols = {f.name: (getattr(r, f.name)[i0:] if isinstance(getattr(r, f.name), np.ndarray) else getattr(r, f.name))
             for f in fields(r)}
+    cols["extra"] = {k: v[i0:] for k, v in r.extra.items()}
     return TruthRun(response=type(r)(**cols), pack_pos_m=run.pack_pos_m[i0:], R_pack_to_world=run.R_pack_to_world[i0:])
 
 
@@ -337,3 +338,23 @@ class TissueTruth:
                             info={"engine": "chain (tissue)", "tissue_w_m": w})
         pos = s.pos_m + np.einsum("nij,nj->ni", s.R_trunk_to_world, r)
         return TruthRun(response=resp, pack_pos_m=pos, R_pack_to_world=s.R_trunk_to_world)
+
+
+@dataclass(frozen=True)
+class PackDelayTruth:
+    """A truth outside the model's catalogue: the pack's measured pose lags the real one by ``delay_s`` (pack
+    markers on a second capture system whose clock runs late, or a pack that answers the trunk late). The pose
+    at t is the inner truth's at t - delay (linear interpolation; the orientation kept)."""
+
+    inner: object
+    delay_s: float
+
+    @property
+    def pack(self) -> Pack:
+        return self.inner.pack
+
+    def run(self, trunk: TrunkMotion, x0=None) -> TruthRun:
+        r = self.inner.run(trunk, x0)
+        t = trunk.time_s
+        pos = np.column_stack([np.interp(t - self.delay_s, t, r.pack_pos_m[:, i]) for i in range(3)])
+        return TruthRun(response=r.response, pack_pos_m=pos, R_pack_to_world=r.R_pack_to_world)

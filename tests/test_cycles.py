@@ -170,3 +170,14 @@ def test_ensemble_against_numpy():
         ensemble([a, a[:50]])
     with pytest.raises(PackmjError, match="NaN/inf in curve 1"):
         ensemble([a, a * np.nan])
+
+
+def test_normaliser_is_the_linear_map_of_normalise():
+    from packmj.cycles import Cycle, normaliser, normalise
+
+    t = np.linspace(0.0, 3.0, 301)
+    rng = np.random.default_rng(0)
+    y = np.sin(3 * t) + 0.1 * rng.normal(size=t.size)
+    for c in (Cycle("left", 0.0, 1.03), Cycle("left", 1.234, 2.3456), Cycle("left", 2.1, 3.0)):
+        window, W = normaliser(t, c)
+        np.testing.assert_allclose(W @ y[window], normalise(t, y, c), rtol=0, atol=1e-12)
