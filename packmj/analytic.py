@@ -113,40 +113,58 @@ def pack_acceleration_rel(a_t, w, al, r, v_rel, a_rel) -> np.ndarray:
 def pack_outputs_effects(pack: Pack, ks: TrunkState, X, A, Fs, *, g_mps2: float = G_MPS2, info=None) -> PackResponse:
     """Forces and moments of a pack with effects (packmj.chain "With effects") from its state at the samples.
 
-    X (N,6) = (u, u_dot, w, w_dot, z, z_dot), A (N,3) = (u_ddot, w_ddot, z_ddot), Fs (N,) the suspension force
-    on the pack along y_t. ``pack`` is resolved (real mass). Outputs as pack_outputs with r = d + s e_y + z e_z.
+    X (N,8) = (u, u_dot, w, w_dot, z, z_dot, phi, phi_dot), A (N,4) = (u_ddot, w_ddot, z_ddot, phi_ddot), Fs (N,)
+    the suspension force on the pack along y_t. ``pack`` is resolved (real mass). The pack CoM is at
+    r = d + (0, s + h (1 - cos phi), z - h sin phi), s = w + u; the pack axes are the trunk's rotated by phi about
+    x_t. u_m, u_dot, u_ddot: r_y - d_y and its derivatives (what markers measure). F_p, M_p in pack axes.
     """
     from .chain import efx_of, law_extra
-    from .effects import find
 
-    u, ud, w, wd, z, zd = X.T
-    udd, wdd, zdd = A.T
+    u, ud, w, wd, z, zd, ph, phd = X.T
+    udd, wdd, zdd, phdd = A.T
+    roll = pack.effect("pack_roll")
+    hp = roll["pivot_above_com_m"] if roll is not None else 0.0
+    cp, sp = np.cos(ph), np.sin(ph)
     s_, sd, sdd = u + w, ud + wd, udd + wdd
     zero = np.zeros_like(u)
     n = len(u)
-    r = np.tile(pack.d_m, (n, 1)) + np.column_stack([zero, s_, z])
-    a_p = pack_acceleration_rel(ks.acc_trunk_mps2, ks.omega_radps, ks.alpha_radps2, r,
-                                np.column_stack([zero, sd, zd]), np.column_stack([zero, sdd, zdd]))
-    m = pack.mass_kg
-    Fp = m * (a_p - gravity_pack(ks.R_trunk_to_world, g_mps2))
-    J = pack.J_kgm2
+    ry = s_ + hp * (1 - cp)
+    ryd = sd + hp * sp * phd
+    rydd = sdd + hp * (sp * phdd + cp * phd ** 2)
+    rz = z - hp * sp
+    rzd = zd - hp * cp * phd
+    rzdd = zdd - hp * (cp * phdd - sp * phd ** 2)
+    r = np.tile(pack.d_m, (n, 1)) + np.column_stack([zero, ry, rz])
     w_, al = ks.omega_radps, ks.alpha_radps2
-    Mp = al @ J.T + np.cross(w_, w_ @ J.T)
+    a_p = pack_acceleration_rel(ks.acc_trunk_mps2, w_, al, r, np.column_stack([zero, ryd, rzd]),
+                                np.column_stack([zero, rydd, rzdd]))
+    m = pack.mass_kg
+    F_t = m * (a_p - gravity_pack(ks.R_trunk_to_world, g_mps2))  # trunk axes
+    # pack axes = Rx(phi)^T trunk axes
+    R = np.zeros((n, 3, 3))
+    R[:, 0, 0], R[:, 1, 1], R[:, 1, 2], R[:, 2, 1], R[:, 2, 2] = 1.0, cp, -sp, sp, cp
+    RT = np.transpose(R, (0, 2, 1))
+    ex = np.array([1.0, 0.0, 0.0])
+    wp = np.einsum("nij,nj->ni", RT, w_ + phd[:, None] * ex)
+    ap = np.einsum("nij,nj->ni", RT, al + phdd[:, None] * ex + phd[:, None] * np.cross(w_, ex))
+    J = pack.J_kgm2
+    Mp = ap @ J.T + np.cross(wp, wp @ J.T)
+    Fp = np.einsum("nij,nj->ni", RT, F_t)
+    Mpack = np.cross(r, -F_t) - np.einsum("nij,nj->ni", R, Mp)
     sus = pack.suspension
     e = efx_of([x for x in pack.effects if x.name == "bilinear_stiffness"])
     elastic = -(sus.elastic_N(u) - law_extra(e, u, ud, zero))  # the bilinear part is elastic
     damping, inertial = -sus.damping_N(ud), -sus.inertial_N(udd)
     extra = {"Fp_y_effects_N": Fs - elastic - damping - inertial}
     cols = [u, ud]
-    if find(pack.effects, "tissue_compliance") is not None:
-        extra["w_tissue_m"] = w
-        cols += [w, wd]
-    if find(pack.effects, "lateral_slide") is not None:
-        extra["z_lateral_m"] = z
-        cols += [z, zd]
-    resp = PackResponse(time_s=ks.t_s, u_m=s_, u_dot_mps=sd, u_ddot_mps2=sdd, Fp_N=Fp, Mp_Nm=Mp, Fpack_N=-Fp,
-                        Mpack_Nm=np.cross(r, -Fp) - Mp, Fp_y_elastic_N=elastic, Fp_y_damping_N=damping,
-                        Fp_y_inertial_N=inertial, info=dict(info or {}), state=np.column_stack(cols), extra=extra)
+    for name, key, q, qd in (("tissue_compliance", "w_tissue_m", w, wd), ("lateral_slide", "z_lateral_m", z, zd),
+                             ("pack_roll", "phi_roll_rad", ph, phd)):
+        if pack.effect(name) is not None:
+            extra[key] = q
+            cols += [q, qd]
+    resp = PackResponse(time_s=ks.t_s, u_m=ry, u_dot_mps=ryd, u_ddot_mps2=rydd, Fp_N=Fp, Mp_Nm=Mp, Fpack_N=-F_t,
+                        Mpack_Nm=Mpack, Fp_y_elastic_N=elastic, Fp_y_damping_N=damping, Fp_y_inertial_N=inertial,
+                        info=dict(info or {}), state=np.column_stack(cols), extra=extra)
     check_finite(resp.columns(), "analytic engine")
     return resp
 
@@ -182,20 +200,26 @@ def static_state(pack: Pack, g_pack_mps2) -> tuple[float, ...]:
     lat = pack.effect("lateral_slide")
     if lat is not None:
         out += [m * gz / lat["k_N_per_m"], 0.0]
+    roll = pack.effect("pack_roll")
+    if roll is not None:  # k phi = m h (g_y sin phi - g_z cos phi): a pendulum on a torsion spring
+        k, hp = roll["k_Nm_per_rad"], roll["pivot_above_com_m"]
+        out += [brentq(lambda p: k * p - m * hp * (gy * np.sin(p) - gz * np.cos(p)), -1.0, 1.0, xtol=1e-15), 0.0]
     return tuple(float(v) for v in out)
 
 
 def full_state(pack: Pack, x) -> np.ndarray:
-    """(6,) = (u, u_dot, w, w_dot, z, z_dot) from an engine state of the pack's own length (absent DOF zero)."""
+    """(8,) = (u, u_dot, w, w_dot, z, z_dot, phi, phi_dot) from an engine state of the pack's own length (absent
+    DOF zero; given only (u, u_dot), the others start at zero)."""
     from .effects import find, state_size
 
     x = [float(v) for v in x]
     if len(x) not in (2, state_size(pack.effects)):
         raise PackmjError(f"initial state {x}: expected {state_size(pack.effects)} values for this pack's effects "
-                          "(u, u_dot, then w, w_dot for tissue_compliance, then z, z_dot for lateral_slide)")
-    out, k = np.zeros(6), 2
+                          "(u, u_dot, then w, w_dot for tissue_compliance, z, z_dot for lateral_slide, phi, phi_dot "
+                          "for pack_roll)")
+    out, k = np.zeros(8), 2
     out[:2] = x[:2]
-    for i, name in ((2, "tissue_compliance"), (4, "lateral_slide")):
+    for i, name in ((2, "tissue_compliance"), (4, "lateral_slide"), (6, "pack_roll")):
         if find(pack.effects, name) is not None and len(x) > 2:
             out[i:i + 2] = x[k:k + 2]
             k += 2
@@ -252,10 +276,10 @@ class AnalyticEngine:
             if method != "rk4":
                 raise PackmjError("analytic engine: method 'dop853' covers the paper's model only; a pack with "
                                   "[effects] runs with method 'rk4'")
-            from .chain import effect_forcing
+            from .chain import kinematic_rows
 
             tau_half = 0.5 * self.h_s * np.arange(2 * self.nstep + 1)
-            self._F = effect_forcing(pack, trunk.evaluate_since_start(tau_half), g_mps2)
+            self._F = kinematic_rows(trunk.evaluate_since_start(tau_half), g_mps2)
         elif method == "rk4":
             tau_half = 0.5 * self.h_s * np.arange(2 * self.nstep + 1)
             A0, kw = forcing_terms(pack, trunk.evaluate_since_start(tau_half), g_mps2)
@@ -284,19 +308,19 @@ class AnalyticEngine:
         return replace(resp, time_s=self.trunk.time_s.copy())  # the table's own sample times
 
     def _run_effects(self, x0: np.ndarray) -> PackResponse:
-        from .chain import efx_of, integrate_effects
-        from .effects import find
+        from .chain import efx_of, flags_of, integrate_effects
 
         p = self.pack
+        geom = np.concatenate([p.d_m, p.J_kgm2.ravel()])
         run = integrate_effects(theta_of_pack(p)[None], p.mass_kg, self._F, self.h_s, x0[None],
-                                efx_of(p.effects)[None], tissue=find(p.effects, "tissue_compliance") is not None,
-                                lateral=find(p.effects, "lateral_slide") is not None, native=self.native)
+                                efx_of(p.effects)[None], geom, flags=flags_of(p.effects), native=self.native)
         sl = slice(None, None, self.n_sub)
         if run.diverged[0]:
             raise divergence_error(self.name, self.trunk.t0_s, float("nan"))
         X = np.column_stack([a[0, sl] for a in (run.u_m, run.u_dot_mps, run.w_m, run.w_dot_mps, run.z_m,
-                                                 run.z_dot_mps)])
-        A = np.column_stack([a[0, sl] for a in (run.u_ddot_mps2, run.w_ddot_mps2, run.z_ddot_mps2)])
+                                                 run.z_dot_mps, run.phi_rad, run.phi_dot_radps)])
+        A = np.column_stack([a[0, sl] for a in (run.u_ddot_mps2, run.w_ddot_mps2, run.z_ddot_mps2,
+                                                 run.phi_ddot_radps2)])
         info = {"engine": self.name, "method": "rk4 (effects, packmj.chain)", "dt_s": self.h_s,
                 "effects": [e.name for e in p.effects]}
         resp = pack_outputs_effects(p, self._ks_samples, X, A, run.F_s_N[0, sl], g_mps2=self.g, info=info)

@@ -208,33 +208,36 @@ def _integrate_native(lib, theta, m, A0, kw, h, x0, tissue, t0_s) -> ChainRun:
 
 
 # ------------------------------------------------------------------------------------------------ with effects
-# The pack on the back with the catalogue effects (packmj.effects), the analytic twin of the MuJoCo engine's
-# extra joints. State (u, u_dot, w, w_dot, z, z_dot): suspension slide u, tissue deflection w along y_t,
-# lateral slide z along z_t; the pack CoM is at r = d + s e_y + z e_z, s = w + u, relative to the trunk CoM.
-# With a_p = a_t + al x r + w x (w x r) + 2 w x v_rel + a_rel (trunk axes), the rows of m (a_p - g_p) = force:
-#   y (pack):    m (A0 - kw s + Ayz z - 2 Ox z_dot + s_dd) = F_s = -(F_pe + F_pd + F_pi) + F_law
-#   z (pack):    m (C0 + Czs s - kz z + 2 Ox s_dot + z_dd) = -k_z z - c_z z_dot
-#   y (contact): m_c (A0 - kw w + w_dd) = -k_t w - c_t w_dot - F_s
-#   x (pack):    F_px = m (B0 + Bs s + Bz z + 2 Oy z_dot - 2 Oz s_dot)   (the normal force of back_friction)
-# with A0, kw as eq. (8); Ayz = -al_x + w_y w_z, Ox = w_x, Czs = al_x + w_y w_z, kz = w_x^2 + w_y^2,
-# C0 = a_tz + al_x d_y - al_y d_x + w_z (w_x d_x + w_y d_y) - kz d_z - g_pz, Bs = -al_z + w_x w_y,
-# Bz = al_y + w_x w_z, B0 = a_tx + al_y d_z - al_z d_y + w_x (w_y d_y + w_z d_z) - (w_y^2 + w_z^2) d_x - g_px.
-# F_law (strap preload, bilinear stiffness, back friction) is suspension.h's packmj_law_extra. The contact
-# eliminates as in the core tissue case: (m_r + c1) u_dd + c2 .. + c3 .. = -(F_pe + F_pd) + F_law
-# + m_r (kw u - Ayz z + 2 Ox z_dot + T / m_c), T = k_t w + c_t w_dot, m_r = m m_c / (m + m_c).
-FORCING_ROWS = ("A0", "kw", "Ayz", "Ox", "C0", "Czs", "kz", "B0", "Bs", "Bz", "Oy", "Oz")
+# The pack on the back with the catalogue effects (packmj.effects): the analytic twin of the MuJoCo engine's
+# effect joints. Generalised coordinates q = (u, [w], [z], [phi]): suspension slide u, tissue deflection w along
+# y_t (a contact of mass m_c at d + w e_y), lateral slide z along z_t, roll phi about x_t through a pivot h above
+# the pack CoM. With the trunk motion prescribed (a_t, w, al, g in trunk axes), the pack CoM relative to the
+# trunk CoM is r = d + (0, w + u + h (1 - cos phi), z - h sin phi), the pack's angular velocity w_p = w + phi' e_x,
+# its inertia in trunk axes J_t = Rx(phi) J Rx(phi)^T. Kane's equations, one per coordinate i with partial
+# velocity v_i = dr/dq_i (e_y, e_y, e_z, (0, h sin phi, -h cos phi)):
+#   v_i . m (a_p - g) + [i = phi] e_x . (J_t a_wp + w_p x J_t w_p) + [i = w] m_c (a_c - g)_y = Q_i
+# a_p = a_t + al x r + w x (w x r) + 2 w x r' + r'' (relative derivatives), a_wp = al + phi'' e_x + phi' w x e_x,
+# Q_u = -(F_pe + F_pd + F_pi) + F_law, Q_w = -k_t w - c_t w', Q_z = -k_z z - c_z z', Q_phi = -k_r phi - c_r phi'.
+# Linear in q'' except F_pi's c2, c3 terms on u'': M q'' = Q - b - e_u g(u''), solved as the drive does (Schur
+# step, the same monotone cubic). F_law (preload, bilinear, friction) is suspension.h's packmj_law_extra, the
+# friction's normal force F_px = m (a_p - g)_x (no q'' in it) from a second set of kinematic rows (the same, or
+# low-passed by the caller). Without tissue, lateral slide and roll this is the core eq. (8).
+KIN_ROWS = ("a_x", "a_y", "a_z", "w_x", "w_y", "w_z", "al_x", "al_y", "al_z", "g_x", "g_y", "g_z")
 #: Layout of the effect parameter vector (suspension.h enum): tissue k, c, m; lateral k, c; friction mu, v_s;
-#: preload F0; bilinear dk, knee.
-EFX = ("kt", "ct", "mc", "kz", "cz", "mu", "vs", "F0", "dk", "knee")
+#: preload F0; bilinear dk, knee; roll k, c, pivot height.
+EFX = ("kt", "ct", "mc", "kz", "cz", "mu", "vs", "F0", "dk", "knee", "kr", "cr", "hroll")
 _EFX_OF = {("tissue_compliance", "k_N_per_m"): "kt", ("tissue_compliance", "c_Ns_per_m"): "ct",
            ("tissue_compliance", "mass_kg"): "mc", ("lateral_slide", "k_N_per_m"): "kz",
            ("lateral_slide", "c_Ns_per_m"): "cz", ("back_friction", "mu"): "mu",
            ("back_friction", "v_smooth_mps"): "vs", ("strap_preload", "F0_N"): "F0",
-           ("bilinear_stiffness", "dk_N_per_m"): "dk", ("bilinear_stiffness", "knee_m"): "knee"}
+           ("bilinear_stiffness", "dk_N_per_m"): "dk", ("bilinear_stiffness", "knee_m"): "knee",
+           ("pack_roll", "k_Nm_per_rad"): "kr", ("pack_roll", "c_Nms_per_rad"): "cr",
+           ("pack_roll", "pivot_above_com_m"): "hroll"}
+FL_TISSUE, FL_LATERAL, FL_ROLL = 1, 2, 4
 
 
 def efx_of(effects) -> np.ndarray:
-    """(10,) effect parameter vector (EFX layout) of a pack's effects; absent effects are zero (v_s = 1)."""
+    """(13,) effect parameter vector (EFX layout) of a pack's effects; absent effects are zero (v_s = 1)."""
     v = dict.fromkeys(EFX, 0.0)
     v["vs"] = 1.0
     for e in effects:
@@ -245,20 +248,18 @@ def efx_of(effects) -> np.ndarray:
     return np.array([v[k] for k in EFX])
 
 
-def effect_forcing(pack, ks, g_mps2: float = 9.81) -> np.ndarray:
-    """(12, N) forcing rows (FORCING_ROWS) of the effect equations at the times of the trunk state ks."""
-    from .analytic import forcing_terms, gravity_pack
+def flags_of(effects) -> int:
+    names = {e.name for e in effects}
+    return ((FL_TISSUE if "tissue_compliance" in names else 0) | (FL_LATERAL if "lateral_slide" in names else 0)
+            | (FL_ROLL if "pack_roll" in names else 0))
 
-    A0, kw = forcing_terms(pack, ks, g_mps2)
-    a, w, al = ks.acc_trunk_mps2, ks.omega_radps, ks.alpha_radps2
-    g = gravity_pack(ks.R_trunk_to_world, g_mps2)
-    dx, dy, dz = pack.d_m
-    wx, wy, wz = w.T
-    kz = wx ** 2 + wy ** 2
-    C0 = a[:, 2] + al[:, 0] * dy - al[:, 1] * dx + wz * (wx * dx + wy * dy) - kz * dz - g[:, 2]
-    B0 = a[:, 0] + al[:, 1] * dz - al[:, 2] * dy + wx * (wy * dy + wz * dz) - (wy ** 2 + wz ** 2) * dx - g[:, 0]
-    return np.array([A0, kw, -al[:, 0] + wy * wz, wx, C0, al[:, 0] + wy * wz, kz, B0, -al[:, 2] + wx * wy,
-                     al[:, 1] + wx * wz, wy, wz])
+
+def kinematic_rows(ks, g_mps2: float = 9.81) -> np.ndarray:
+    """(12, N) trunk kinematics rows (KIN_ROWS, trunk axes) at the times of the trunk state ks."""
+    from .analytic import gravity_pack
+
+    return np.vstack([ks.acc_trunk_mps2.T, ks.omega_radps.T, ks.alpha_radps2.T,
+                      gravity_pack(ks.R_trunk_to_world, g_mps2).T])
 
 
 @dataclass(frozen=True)
@@ -274,6 +275,9 @@ class EffectRun:
     z_m: np.ndarray
     z_dot_mps: np.ndarray
     z_ddot_mps2: np.ndarray
+    phi_rad: np.ndarray
+    phi_dot_radps: np.ndarray
+    phi_ddot_radps2: np.ndarray
     F_s_N: np.ndarray
     diverged: np.ndarray
 
@@ -283,53 +287,111 @@ class EffectRun:
 
 
 def law_extra(e, u, v, Fx):
-    """numpy twin of suspension.h packmj_law_extra; e: dict-like of EFX arrays or (10,) vector."""
+    """numpy twin of suspension.h packmj_law_extra; e: (..., 13) effect vectors (EFX layout)."""
     F0, dk, knee, mu, vs = (e[..., EFX.index(k)] for k in ("F0", "dk", "knee", "mu", "vs"))
     f = F0 - dk * np.maximum(u - knee, 0.0)
     return f - mu * np.sqrt(Fx * Fx + 1.0) * np.tanh(v / vs)
 
 
-def _accel_fx(theta, m, f, e, tissue, lateral, x):
-    u, v, w, wd, z, zd = x
-    A0, kw, Ayz, Ox, C0, Czs, kz, B0, Bs, Bz, Oy, Oz = f
+def _acc0(k, r, rd, quad=None):
+    """a_t + al x r + w x (w x r) + 2 w x rd (+ quad) - g; k (12, B) kinematic rows, vectors (B, 3)."""
+    a, w, al, g = k[0:3].T, k[3:6].T, k[6:9].T, k[9:12].T
+    out = a + np.cross(al, r) + np.cross(w, np.cross(w, r)) + 2.0 * np.cross(w, rd) - g
+    return out if quad is None else out + quad
+
+
+def _accel_fx(theta, m, geom, kin, kinN, e, flags, x):
+    """numpy twin of chain.c accel_fx for B members: x (8, B) -> (a (8, B), F_s (B,))."""
+    u, v, w, wd, z, zd, ph, phd = x
+    B = u.shape[0]
+    d, J = geom[:3], geom[3:].reshape(3, 3)
+    tis, lat, rol = bool(flags & FL_TISSUE), bool(flags & FL_LATERAL), bool(flags & FL_ROLL)
+    hp = e[:, EFX.index("hroll")] if rol else np.zeros(B)
+    cp, sp = np.cos(ph), np.sin(ph)
+    zero, one = np.zeros(B), np.ones(B)
+    r = np.column_stack([np.full(B, d[0]), d[1] + w + u + hp * (1 - cp), d[2] + z - hp * sp])
+    rd = np.column_stack([zero, wd + v + hp * sp * phd, zd - hp * cp * phd])
+    quad = np.column_stack([zero, hp * cp * phd ** 2, hp * sp * phd ** 2])
+    k = np.broadcast_to(kin[:, None], (12, B))
+    a0 = _acc0(k, r, rd, quad)
+    V = [np.column_stack([zero, one, zero])]
+    if tis:
+        V.append(np.column_stack([zero, one, zero]))
+    if lat:
+        V.append(np.column_stack([zero, zero, one]))
+    if rol:
+        V.append(np.column_stack([zero, hp * sp, -hp * cp]))
+    V = np.stack(V, axis=1)  # (B, nc, 3)
+    nc = V.shape[1]
+    M = m[:, None, None] * np.einsum("bik,bjk->bij", V, V)
+    rhs = -m[:, None] * np.einsum("bik,bk->bi", V, a0)
     a1, a2, a3, b1, b2, b3, c1, c2, c3 = theta.T
-    s, sd = w + u, wd + v
+    M[:, 0, 0] += c1
     E, D = signed_cubic(a1, a2, a3, u), signed_cubic(b1, b2, b3, v)
-    Fx = m * (B0 + Bs * s + Bz * z + 2.0 * Oy * zd - 2.0 * Oz * sd)
+    mu = e[:, EFX.index("mu")]
+    Fx = m * _acc0(np.broadcast_to(kinN[:, None], (12, B)), r, rd, quad)[:, 0] if np.any(mu != 0) else zero
     Fl = law_extra(e, u, v, Fx)
-    Y = Ayz * z - 2.0 * Ox * zd
-    if not tissue:
-        udd = solve_cubic_accel(-(E + D) + Fl - m * (A0 - kw * u + Y), m + c1, c2, c3)
-        Fs = -(E + D + signed_cubic(c1, c2, c3, udd)) + Fl
-        wdd = np.zeros_like(udd)
+    rhs[:, 0] += Fl - E - D
+    i = 1
+    if tis:
+        mc = e[:, EFX.index("mc")]
+        ac = _acc0(k, np.column_stack([np.full(B, d[0]), d[1] + w, np.full(B, d[2])]), np.column_stack([zero, wd, zero]))
+        M[:, i, i] += mc
+        rhs[:, i] += -(e[:, EFX.index("kt")] * w + e[:, EFX.index("ct")] * wd) - mc * ac[:, 1]
+        i += 1
+    if lat:
+        rhs[:, i] += -(e[:, EFX.index("kz")] * z + e[:, EFX.index("cz")] * zd)
+        i += 1
+    if rol:
+        R = np.zeros((B, 3, 3))
+        R[:, 0, 0], R[:, 1, 1], R[:, 1, 2], R[:, 2, 1], R[:, 2, 2] = 1.0, cp, -sp, sp, cp
+        Jt = R @ J @ np.transpose(R, (0, 2, 1))
+        wv, al = k[3:6].T, k[6:9].T
+        ex = np.array([1.0, 0.0, 0.0])
+        wp = wv + phd[:, None] * ex
+        q1 = al + phd[:, None] * np.cross(wv, ex)
+        bias = np.einsum("bj,bj->b", Jt[:, 0, :], q1) + np.cross(wp, np.einsum("bij,bj->bi", Jt, wp))[:, 0]
+        M[:, i, i] += Jt[:, 0, 0]
+        rhs[:, i] += -(e[:, EFX.index("kr")] * ph + e[:, EFX.index("cr")] * phd) - bias
+    if nc == 1:
+        xu = solve_cubic_accel(rhs[:, 0], M[:, 0, 0], c2, c3)
+        acc = xu[:, None]
     else:
-        kt, ct, mc = e[:, 0], e[:, 1], e[:, 2]
-        mr = m * mc / (m + mc)
-        T = kt * w + ct * wd
-        udd = solve_cubic_accel(-(E + D) + Fl + mr * (kw * u - Y + T / mc), mr + c1, c2, c3)
-        Fs = -(E + D + signed_cubic(c1, c2, c3, udd)) + Fl
-        wdd = (-T - Fs) / mc - A0 + kw * w
-    zdd = (-(e[:, 3] * z + e[:, 4] * zd) / m - (C0 + Czs * s - kz * z + 2.0 * Ox * sd)) if lateral \
-        else np.zeros_like(udd)
-    return np.array([v, udd, wd, wdd, zd, zdd]), Fs
+        y = np.linalg.solve(M, rhs[..., None])[..., 0]
+        vv = np.linalg.solve(M, np.broadcast_to(np.eye(nc)[0], (B, nc))[..., None])[..., 0]
+        xu = solve_cubic_accel(y[:, 0] / vv[:, 0], 1.0 / vv[:, 0], c2, c3)
+        acc = y - vv * signed_cubic(0.0, c2, c3, xu)[:, None]
+        acc[:, 0] = xu
+    out = np.zeros((8, B))
+    out[0], out[1], out[2], out[4], out[6] = v, xu, wd, zd, phd
+    j = 1
+    for flag, row in ((tis, 3), (lat, 5), (rol, 7)):
+        if flag:
+            out[row] = acc[:, j]
+            j += 1
+    return out, -(E + D + signed_cubic(c1, c2, c3, xu)) + Fl
 
 
-def integrate_effects(theta, mass_kg, forcing, dt_s, x0, efx, *, tissue: bool, lateral: bool,
-                      native: bool | None = None) -> EffectRun:
+def integrate_effects(theta, mass_kg, kin, dt_s, x0, efx, geom, *, flags: int, native: bool | None = None) -> EffectRun:
     """RK4 of B parameter sets through one trunk motion with effects (see "With effects" above).
 
-    theta (B,9); mass_kg (B,) or scalar (the real mass); forcing (12, 2n+1) on the half-step grid, shared;
-    dt_s scalar; x0 (B,6); efx (B,10) (EFX layout); tissue, lateral: whether those DOF exist.
+    theta (B,9); mass_kg (B,) or scalar (the real mass); kin (12 or 24, 2n+1): the trunk's kinematic rows on the
+    half-step grid (rows 12-23, if given, for the friction's normal force; else the same); dt_s scalar; x0 (B,8);
+    efx (B,13) (EFX layout); geom (12,) = d (3), J (9, pack axes about the CoM); flags: FL_* of the DOF present.
     """
     theta = np.atleast_2d(np.asarray(theta, dtype=float))
     B = theta.shape[0]
-    F = np.ascontiguousarray(forcing, dtype=float)
-    if F.ndim != 2 or F.shape[0] != len(FORCING_ROWS) or F.shape[1] % 2 != 1 or F.shape[1] < 3:
-        raise PackmjError(f"chain: effect forcing must be (12, 2 n + 1), got {F.shape}")
-    n = (F.shape[1] - 1) // 2
+    K = np.asarray(kin, dtype=float)
+    if K.ndim != 2 or K.shape[0] not in (12, 24) or K.shape[1] % 2 != 1 or K.shape[1] < 3:
+        raise PackmjError(f"chain: kinematic rows must be (12 or 24, 2 n + 1), got {K.shape}")
+    if K.shape[0] == 12:
+        K = np.vstack([K, K])
+    K = np.ascontiguousarray(K)
+    n = (K.shape[1] - 1) // 2
     m = np.ascontiguousarray(np.broadcast_to(np.asarray(mass_kg, dtype=float), (B,)))
-    X0 = np.ascontiguousarray(np.broadcast_to(np.asarray(x0, dtype=float), (B, 6)))
+    X0 = np.ascontiguousarray(np.broadcast_to(np.asarray(x0, dtype=float), (B, 8)))
     E = np.ascontiguousarray(np.broadcast_to(np.asarray(efx, dtype=float), (B, len(EFX))))
+    G = np.ascontiguousarray(np.asarray(geom, dtype=float).reshape(12))
     lib = None
     if native is not False:
         from .native import load_chain
@@ -342,35 +404,39 @@ def integrate_effects(theta, mass_kg, forcing, dt_s, x0, efx, *, tissue: bool, l
 
         dp = ctypes.POINTER(ctypes.c_double)
         th = np.ascontiguousarray(theta)
-        out = np.empty((10, B, n + 1))
+        out = np.empty((13, B, n + 1))
         div = np.zeros(B, dtype=np.int32)
-        lib.packmj_chain_fx(B, n, th.ctypes.data_as(dp), m.ctypes.data_as(dp), F.ctypes.data_as(dp), float(dt_s),
-                            X0.ctypes.data_as(dp), E.ctypes.data_as(dp), int(tissue), int(lateral),
+        lib.packmj_chain_fx(B, n, th.ctypes.data_as(dp), m.ctypes.data_as(dp), K.ctypes.data_as(dp), float(dt_s),
+                            G.ctypes.data_as(dp), X0.ctypes.data_as(dp), E.ctypes.data_as(dp), int(flags),
                             out.ctypes.data_as(dp), div.ctypes.data_as(ctypes.POINTER(ctypes.c_int)))
     else:
-        out, div = _integrate_effects_np(theta, m, F, float(dt_s), X0, E, tissue, lateral, n)
+        out, div = _integrate_effects_np(theta, m, K, float(dt_s), X0, E, G, int(flags), n)
     diverged = div.astype(bool)
     if diverged.any():
         out[:, diverged] = np.nan
     return EffectRun(*out, diverged=diverged)
 
 
-def _integrate_effects_np(theta, m, F, h, X0, E, tissue, lateral, n):
+def _integrate_effects_np(theta, m, K, h, X0, E, G, flags, n):
     B = len(m)
     x = X0.T.copy()
-    out = np.empty((10, B, n + 1))
+    out = np.empty((13, B, n + 1))
     div = np.zeros(B, dtype=np.int32)
+
+    def f(x, j):
+        return _accel_fx(theta, m, G, K[:12, j], K[12:, j], E, flags, x)
+
     for i in range(n + 1):
         j = 2 * i
-        k1, Fs = _accel_fx(theta, m, F[:, j], E, tissue, lateral, x)
-        out[:, :, i] = [x[0], x[1], k1[1], x[2], x[3], k1[3], x[4], x[5], k1[5], Fs]
+        k1, Fs = f(x, j)
+        out[:, :, i] = [x[0], x[1], k1[1], x[2], x[3], k1[3], x[4], x[5], k1[5], x[6], x[7], k1[7], Fs]
         if i == n:
             break
-        k2, _ = _accel_fx(theta, m, F[:, j + 1], E, tissue, lateral, x + 0.5 * h * k1)
-        k3, _ = _accel_fx(theta, m, F[:, j + 1], E, tissue, lateral, x + 0.5 * h * k2)
-        k4, _ = _accel_fx(theta, m, F[:, j + 2], E, tissue, lateral, x + h * k3)
+        k2, _ = f(x + 0.5 * h * k1, j + 1)
+        k3, _ = f(x + 0.5 * h * k2, j + 1)
+        k4, _ = f(x + h * k3, j + 2)
         x = x + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        bad = ~((np.abs(x[0] + x[2]) <= U_LIMIT_M) & (np.abs(x[4]) <= U_LIMIT_M))
+        bad = ~((np.abs(x[0] + x[2]) <= U_LIMIT_M) & (np.abs(x[4]) <= U_LIMIT_M) & (np.abs(x[6]) <= 1.0))
         if bad.any():
             div[bad] = 1
             x[:, bad] = 0.0

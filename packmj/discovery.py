@@ -43,7 +43,7 @@ from scipy.optimize import least_squares
 
 from . import cycles as cyc
 from .analytic import gravity_pack, substeps
-from .chain import EffectRun, effect_forcing, efx_of, integrate_effects
+from .chain import EffectRun, efx_of, integrate_effects
 from .discrepancy import MIN_CYCLES, compare_cycles
 from .effects import CATALOGUE, make_effect
 from .errors import PackmjError
@@ -51,8 +51,9 @@ from .measured import measure_pack
 from .pack import Pack, pack_to_toml
 from .response import json_safe, write_all_atomic
 
-#: Channels compared (simulate-output names; z_lateral_m: pack CoM along z_t relative to d).
-CHANNELS = ("u_m", "z_lateral_m", "Fp_x_N", "Fp_y_N", "Fp_z_N")
+#: Channels compared (simulate-output names; z_lateral_m: pack CoM along z_t relative to d; phi_roll_rad: the
+#: pack's rotation about x_t relative to the trunk).
+CHANNELS = ("u_m", "z_lateral_m", "phi_roll_rad", "Fp_x_N", "Fp_y_N", "Fp_z_N")
 #: Answers besides effect names.
 ANSWERS = ("none", "recalibrate", "unexplained")
 FOLDS = 5
@@ -112,6 +113,8 @@ class Component:
             return {"dk_N_per_m": 1000.0 * x[0], "knee_m": 0.01 * x[1]}
         if self.name == "mass_error":
             return {"dm_kg": x[0]}
+        if self.name == "pack_roll":
+            return {"k_Nm_per_rad": 10.0 ** x[0], "c_Nms_per_rad": x[1]}
         raise AssertionError(self.name)
 
     def apply(self, pack: Pack, x, base: Pack) -> Pack:
@@ -164,6 +167,9 @@ def component(name: str, base: Pack, s_meas: np.ndarray) -> Component:
                          starts)
     if name == "mass_error":
         return Component(name, ("dm_kg",), (-0.5 * m,), (m,), ((0.0,),))
+    if name == "pack_roll":  # 10 N m/rad .. 100 kN m/rad (RK4 at DT_MAX_S stays stable), damping 0-200 N m s/rad
+        return Component(name, ("k_Nm_per_rad", "c_Nms_per_rad"), (1.0, 0.0), (5.0, 200.0),
+                         ((1.7, 2.0), (2.3, 5.0), (3.0, 10.0)))
     if name == "recalibrate":
         th = _theta(base)
         lo, hi = [], []
@@ -185,10 +191,11 @@ class DTrial:
     time_s: np.ndarray
     h_s: float
     n_sub: int
-    F: np.ndarray                  # (12, 2n+1) effect forcing on the half-step grid
-    kin: tuple                     # (base, Ks, Kz, Vs, Vz) (N,3) each: a_p - g = base + s Ks + z Kz + s_d Vs + z_d Vz + (0, s_dd, z_dd)
+    F: np.ndarray                  # (24, 2n+1) trunk kinematic rows on the half-step grid (+ low-passed, friction)
+    kin: tuple                     # (a_t, w, al, g) (N,3) each at the samples, trunk axes
+    d_m: np.ndarray                # the pack's d
     meas: dict                     # channel -> (N,)
-    s0: tuple                      # measured (s, s_dot, z, z_dot) at the first sample
+    s0: tuple                      # measured (slide, its rate, z, z_dot, roll, roll rate) at the first sample
     g0: np.ndarray                 # gravity in trunk axes at the first sample
     cycles: list
     idx: list                      # per cycle: sample indices inside it
@@ -213,70 +220,73 @@ def prepare(trial, pack: Pack, *, cycle_side: str = "left") -> DTrial:
     n_sub = substeps(tr.dt_s, DT_MAX_S)
     h = tr.dt_s / n_sub
     nstep = (tr.n - 1) * n_sub
-    stated = pack.without_effects()
-    F = effect_forcing(stated, tr.evaluate_since_start(0.5 * h * np.arange(2 * nstep + 1)))
-    from .chain import FORCING_ROWS
+    from .chain import kinematic_rows
     from .kinematics import lowpass
 
-    rows = [FORCING_ROWS.index(k) for k in ("B0", "Bs", "Bz", "Oy", "Oz")]  # the normal force's rows only
-    F[rows] = lowpass(F[rows].T, 2.0 / h, NORMAL_CUTOFF_HZ, where=str(trial.path)).T
+    K = kinematic_rows(tr.evaluate_since_start(0.5 * h * np.arange(2 * nstep + 1)))
+    F = np.vstack([K, lowpass(K.T, 2.0 / h, NORMAL_CUTOFF_HZ, where=str(trial.path)).T])  # + the normal force's
     ks = tr.samples
-    ey, ez = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])
-    w, al = ks.omega_radps, ks.alpha_radps2
-
-    def rot(r):
-        return np.cross(al, r) + np.cross(w, np.cross(w, r))
-
-    d = np.broadcast_to(pack.d_m, w.shape)
-    base = ks.acc_trunk_mps2 + rot(d) - gravity_pack(ks.R_trunk_to_world)
-    kin = (base, rot(np.broadcast_to(ey, w.shape)), rot(np.broadcast_to(ez, w.shape)), 2.0 * np.cross(w, ey),
-           2.0 * np.cross(w, ez))
+    kin = (ks.acc_trunk_mps2, ks.omega_radps, ks.alpha_radps2, gravity_pack(ks.R_trunk_to_world))
     z = meas.r_m[:, 2] - pack.d_m[2]
     cols = meas.columns()
-    obs = {ch: (z if ch == "z_lateral_m" else cols[ch]) for ch in CHANNELS}
+    cols.update(z_lateral_m=z, phi_roll_rad=meas.roll_rad)
+    obs = {ch: cols[ch] for ch in CHANNELS}
     zd0 = float(CubicSpline(tr.time_s, z)(tr.time_s[0], 1))
+    phd0 = float(CubicSpline(tr.time_s, meas.roll_rad)(tr.time_s[0], 1))
     t = tr.time_s
     found = cyc.find_cycles(trial.events, side=cycle_side, t_start_s=t[0] - 1e-6, t_end_s=t[-1] + 1e-6)
     use = [c for c in found if c.start_s >= t[0] + BURN_IN_S and c.end_s <= t[-1] - EDGE_S]
     idx = [np.flatnonzero((t >= c.start_s - 1e-9) & (t < c.end_s - 1e-9)) for c in use]
     norm = [cyc.normaliser(t, c, N_POINTS) for c in use]
     mc = {ch: np.array([W @ obs[ch][w] for w, W in norm]).reshape(len(use), N_POINTS) for ch in CHANNELS}
-    return DTrial(name=trial.name, time_s=t, h_s=h, n_sub=n_sub, F=F, kin=kin, meas=obs,
-                  s0=(float(meas.u_m[0]), float(meas.u_dot_mps[0]), float(z[0]), zd0),
+    return DTrial(name=trial.name, time_s=t, h_s=h, n_sub=n_sub, F=F, kin=kin, d_m=pack.d_m, meas=obs,
+                  s0=(float(meas.u_m[0]), float(meas.u_dot_mps[0]), float(z[0]), zd0, float(meas.roll_rad[0]), phd0),
                   g0=gravity_pack(ks.R_trunk_to_world[:1])[0], cycles=use, idx=idx, norm=norm, meas_curves=mc)
-
-
-def _structure(p: Pack) -> tuple[bool, bool]:
-    return p.effect("tissue_compliance") is not None, p.effect("lateral_slide") is not None
 
 
 def predict(dt: DTrial, packs: list[Pack], stated_mass_kg: float) -> dict:
     """Predicted measured channels (P, N) of P packs of the same structure through trial dt."""
-    tissue, lateral = _structure(packs[0])
+    from .chain import flags_of
+
     P = len(packs)
     res = [p.resolved() for p in packs]
+    tissue, lateral, roll = (res[0].effect(n) is not None for n in ("tissue_compliance", "lateral_slide", "pack_roll"))
     theta = np.array([_theta(p) for p in res])
     mass = np.array([p.mass_kg for p in res])
     efx = np.array([efx_of(p.effects) for p in res])
-    x0 = np.zeros((P, 6))
-    s, sd, z, zd = dt.s0
+    x0 = np.zeros((P, 8))
+    s, sd, z, zd, ph, phd = dt.s0
+    hps = np.zeros(P)
     for i, p in enumerate(res):
         ws = 0.0
         if tissue:
             t = p.effect("tissue_compliance")
             ws = (p.mass_kg + t["mass_kg"]) * dt.g0[1] / t["k_N_per_m"]
-        x0[i] = (s - ws, sd, ws, 0.0, z if lateral else 0.0, zd if lateral else 0.0)
-    run: EffectRun = integrate_effects(theta, mass, dt.F, dt.h_s, x0, efx, tissue=tissue, lateral=lateral)
+        if roll:
+            hps[i] = p.effect("pack_roll")["pivot_above_com_m"]
+        # measured CoM slide and lateral position -> joint coordinates (the roll's swing removed)
+        ph0, phd0 = (ph, phd) if roll else (0.0, 0.0)
+        s_j = s - hps[i] * (1 - math.cos(ph0)) - ws
+        z_j = z + hps[i] * math.sin(ph0)
+        x0[i] = (s_j, sd, ws, 0.0, z_j if lateral else 0.0, zd if lateral else 0.0, ph0, phd0)
+    geom = np.concatenate([res[0].d_m, res[0].J_kgm2.ravel()])
+    run: EffectRun = integrate_effects(theta, mass, dt.F, dt.h_s, x0, efx, geom, flags=flags_of(res[0].effects))
     sl = slice(None, None, dt.n_sub)
     S, Sd, Sdd = run.s_m[:, sl], (run.u_dot_mps + run.w_dot_mps)[:, sl], (run.u_ddot_mps2 + run.w_ddot_mps2)[:, sl]
     Z, Zd, Zdd = run.z_m[:, sl], run.z_dot_mps[:, sl], run.z_ddot_mps2[:, sl]
-    base, Ks, Kz, Vs, Vz = dt.kin
-    acc = (base[None] + S[..., None] * Ks[None] + Z[..., None] * Kz[None] + Sd[..., None] * Vs[None]
-           + Zd[..., None] * Vz[None])
-    acc[..., 1] += Sdd
-    acc[..., 2] += Zdd
-    F = stated_mass_kg * acc
-    out = {"u_m": S, "z_lateral_m": Z, "Fp_x_N": F[..., 0], "Fp_y_N": F[..., 1], "Fp_z_N": F[..., 2]}
+    Ph, Phd, Phdd = run.phi_rad[:, sl], run.phi_dot_radps[:, sl], run.phi_ddot_radps2[:, sl]
+    hp = hps[:, None]
+    c, sn = np.cos(Ph), np.sin(Ph)
+    ry, ryd, rydd = S + hp * (1 - c), Sd + hp * sn * Phd, Sdd + hp * (sn * Phdd + c * Phd ** 2)
+    rz, rzd, rzdd = Z - hp * sn, Zd - hp * c * Phd, Zdd - hp * (c * Phdd - sn * Phd ** 2)
+    a_t, w, al, g = (k[None] for k in dt.kin)
+    zero = np.zeros_like(ry)
+    r = dt.d_m + np.stack([zero, ry, rz], axis=-1)
+    acc = (a_t + np.cross(al, r) + np.cross(w, np.cross(w, r)) + 2.0 * np.cross(w, np.stack([zero, ryd, rzd], axis=-1))
+           + np.stack([zero, rydd, rzdd], axis=-1) - g)
+    F = stated_mass_kg * acc  # trunk axes; the measurement gives pack axes (rolled by phi about x)
+    Fy, Fz = c * F[..., 1] + sn * F[..., 2], -sn * F[..., 1] + c * F[..., 2]
+    out = {"u_m": ry, "z_lateral_m": rz, "phi_roll_rad": Ph, "Fp_x_N": F[..., 0], "Fp_y_N": Fy, "Fp_z_N": Fz}
     bad = run.diverged
     if bad.any():
         for k in out:

@@ -18,8 +18,9 @@ twin). Names are part of the interface.
   (``knee_m`` = 0: different stiffness for u > 0 and u < 0, as the catalogue names it).
 - ``mass_error``: the pack's real mass is the stated one plus ``dm_kg`` (inertia about the CoM unchanged).
   Both engines simulate with the real mass; the measured forces of eq. (11) use it too.
-
-Not yet in the catalogue: ``pack_roll`` (README "Limitations").
+- ``pack_roll``: the pack rotates in the plane of the back, about x_t (normal to the back) through a pivot
+  ``pivot_above_com_m`` above its CoM (the shoulder straps' anchor), on a rotational spring-damper
+  (``k_Nm_per_rad``, ``c_Nms_per_rad``) (MJCF: hinge joint ``pack_roll`` on the pack).
 """
 
 from __future__ import annotations
@@ -76,9 +77,14 @@ CATALOGUE: dict[str, EffectSpec] = {s.name: s for s in (
     EffectSpec("mass_error", (
         Param("dm_kg", math.nan, -1e3, 1e3, doc="real minus stated pack mass"),),
         "pack mass differs from the stated one"),
+    EffectSpec("pack_roll", (
+        Param("k_Nm_per_rad", math.nan, 0.0, 1e6, doc="rotational stiffness", lower_open=True),
+        Param("c_Nms_per_rad", math.nan, 0.0, 1e4, doc="rotational damping"),
+        Param("pivot_above_com_m", 0.25, -1.0, 1.0, fitted=False, doc="pivot height above the pack CoM")),
+        "pack rotation in the plane of the back (about x_t) on a rotational spring-damper"),
 )}
 #: Effects with their own degrees of freedom (MJCF joints), in state order after (u, u_dot).
-DOF_EFFECTS = ("tissue_compliance", "lateral_slide")
+DOF_EFFECTS = ("tissue_compliance", "lateral_slide", "pack_roll")
 
 
 @dataclass(frozen=True)
@@ -152,5 +158,6 @@ def find(effects, name: str) -> Effect | None:
 
 
 def state_size(effects) -> int:
-    """Length of the engine state (u, u_dot, then w, w_dot for tissue, then z, z_dot for the lateral slide)."""
+    """Length of the engine state (u, u_dot, then w, w_dot for tissue, z, z_dot for the lateral slide, phi, phi_dot
+    for the roll)."""
     return 2 + 2 * sum(1 for e in effects if e.name in DOF_EFFECTS)

@@ -37,7 +37,8 @@ def model_xml(pack: Pack) -> str:
     """models/trunk_pack.xml with the pack's effect joints added (MJCF text; values are set by build_model).
 
     tissue_compliance: a body ``tissue`` at d between trunk and pack, on slide joint ``tissue_slide`` (y_t);
-    lateral_slide: slide joint ``lateral_slide`` (z_t) on the pack, after ``pack_slide``.
+    lateral_slide: slide joint ``lateral_slide`` (z_t) on the pack, after ``pack_slide``; pack_roll: hinge joint
+    ``pack_roll`` about x_t through the pivot above the pack CoM, last.
     """
     import xml.etree.ElementTree as ET
 
@@ -48,8 +49,11 @@ def model_xml(pack: Pack) -> str:
     root = ET.fromstring(text)
     trunk = root.find("./worldbody/body[@name='trunk']")
     pk = trunk.find("./body[@name='pack']")
+    js = list(pk).index(pk.find("./joint[@name='pack_slide']"))
+    if pack.effect("pack_roll") is not None:
+        pk.insert(js + 1, ET.Element("joint", name="pack_roll", type="hinge", axis="1 0 0", pos="0 0.25 0",
+                                     stiffness="0", damping="0", limited="false"))
     if pack.effect("lateral_slide") is not None:
-        js = list(pk).index(pk.find("./joint[@name='pack_slide']"))
         pk.insert(js + 1, ET.Element("joint", name="lateral_slide", type="slide", axis="0 0 1",
                                      stiffness="0", damping="0", limited="false"))
     if pack.effect("tissue_compliance") is not None:
@@ -85,6 +89,11 @@ def build_model(pack: Pack, *, timestep_s: float = DT_MAX_S, g_mps2: float = G_M
     if lat is not None:
         j = spec.joint("lateral_slide")
         j.stiffness, j.damping = [lat["k_N_per_m"], 0.0, 0.0], [lat["c_Ns_per_m"], 0.0, 0.0]
+    roll = pack.effect("pack_roll")
+    if roll is not None:
+        j = spec.joint("pack_roll")
+        j.stiffness, j.damping = [roll["k_Nm_per_rad"], 0.0, 0.0], [roll["c_Nms_per_rad"], 0.0, 0.0]
+        j.pos = [0.0, roll["pivot_above_com_m"], 0.0]
     body.mass = pack.mass_kg
     J = pack.J_kgm2
     body.fullinertia = [J[0, 0], J[1, 1], J[2, 2], J[0, 1], J[0, 2], J[1, 2]]
@@ -119,12 +128,13 @@ class MujocoEngine:
         self.trunk_qpos, self.trunk_dof = int(jt.qposadr[0]), int(jt.dofadr[0])
         self.pack_qpos, self.pack_dof = int(js.qposadr[0]), int(js.dofadr[0])
         # free dofs: the pack slide, then the effects' joints (state order of packmj.effects)
-        names = ["pack_slide"] + [n for e, n in (("tissue_compliance", "tissue_slide"), ("lateral_slide", "lateral_slide"))
-                                  if pack.effect(e) is not None]
+        names = ["pack_slide"] + [n for e, n in (("tissue_compliance", "tissue_slide"), ("lateral_slide", "lateral_slide"),
+                                                 ("pack_roll", "pack_roll")) if pack.effect(e) is not None]
         self.free_dof = [int(m.joint(n).dofadr[0]) for n in names]
         self.free_qpos = [int(m.joint(n).qposadr[0]) for n in names]
         self.tissue = pack.effect("tissue_compliance") is not None
         self.lateral = pack.effect("lateral_slide") is not None
+        self.roll = pack.effect("pack_roll") is not None
         from .chain import efx_of
 
         self.efx = efx_of(pack.effects)
@@ -145,9 +155,10 @@ class MujocoEngine:
             pack_dof=self.pack_dof, qacc_ref=self.qacc_ref.ctypes.data_as(ctypes.POINTER(ctypes.c_double)),
             a=(ctypes.c_double * 3)(*s.a), b=(ctypes.c_double * 3)(*s.b), c=(ctypes.c_double * 3)(*s.c),
             M=self._M.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), status=0, u_ddot=0.0,
-            nfree=len(self.free_dof), free_dof=(ctypes.c_int * 3)(*self.free_dof),
-            free_qpos=(ctypes.c_int * 3)(*self.free_qpos), tissue=int(self.tissue), lateral=int(self.lateral),
-            trunk_body=m.body("trunk").id, pack_body=m.body("pack").id, efx=(ctypes.c_double * 10)(*self.efx),
+            nfree=len(self.free_dof), free_dof=(ctypes.c_int * 4)(*self.free_dof),
+            free_qpos=(ctypes.c_int * 4)(*self.free_qpos), tissue=int(self.tissue), lateral=int(self.lateral),
+            roll=int(self.roll), trunk_body=m.body("trunk").id, pack_body=m.body("pack").id,
+            efx=(ctypes.c_double * 13)(*self.efx),
         )
 
     # ------------------------------------------------------------------ the callback, Python twin of drive.c
@@ -194,8 +205,17 @@ class MujocoEngine:
         R = d.xmat[bt].reshape(3, 3)
         r = R.T @ (d.xipos[bp] - d.xipos[bt])
         w, al = d.qvel[t + 3:t + 6], qa[3:]
-        vy = d.qvel[self.free_dof[0]] + (d.qvel[self.free_dof[1]] if self.tissue else 0.0)
-        vz = d.qvel[self.free_dof[-1]] if self.lateral else 0.0
+        k, vy, vz = 1, float(d.qvel[self.free_dof[0]]), 0.0
+        if self.tissue:
+            vy += d.qvel[self.free_dof[k]]
+            k += 1
+        if self.lateral:
+            vz += d.qvel[self.free_dof[k]]
+            k += 1
+        if self.roll:
+            ph, phd, hp = d.qpos[self.free_qpos[k]], d.qvel[self.free_dof[k]], self.efx[12]
+            vy += hp * np.sin(ph) * phd
+            vz -= hp * np.cos(ph) * phd
         a = R.T @ qa[:3] + np.cross(al, r) + np.cross(w, np.cross(w, r)) + 2.0 * np.cross(w, [0.0, vy, vz])
         return float(m.body_mass[bp] * (a[0] - (R.T @ m.opt.gravity)[0]))
 
@@ -287,7 +307,8 @@ class MujocoEngine:
             from .analytic import full_state
 
             x6 = full_state(self.pack, (u0_m, udot0_mps, *extra))
-            x0 = list(x6[:2]) + (list(x6[2:4]) if self.tissue else []) + (list(x6[4:6]) if self.lateral else [])
+            x0 = (list(x6[:2]) + (list(x6[2:4]) if self.tissue else []) + (list(x6[4:6]) if self.lateral else [])
+                  + (list(x6[6:8]) if self.roll else []))
             rec, track = self._integrate(x0)
             out = self._read_samples(rec)
         self._check_warnings()
@@ -302,6 +323,7 @@ class MujocoEngine:
         s = self.pack.suspension
         nf = len(self.free_dof)
         qacc_f = np.zeros((n, nf))
+        R_pt = np.zeros((n, 3, 3))
         Fp, Mp, r = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
         F_drive, M_drive, qacc_err = np.zeros((n, 3)), np.zeros((n, 3)), 0.0
         fs, ts = m.sensor("pack_force"), m.sensor("pack_torque")
@@ -322,14 +344,15 @@ class MujocoEngine:
             Mp[j] = d.sensordata[ta:ta + 3]
             Rt = d.xmat[bt].reshape(3, 3)
             r[j] = Rt.T @ (d.xipos[bp] - d.xipos[bt])
+            R_pt[j] = Rt.T @ d.xmat[bp].reshape(3, 3)  # pack axes -> trunk axes (identity unless the pack rolls)
             # Pack on trunk from the drive: trunk Newton-Euler minus the drive wrench (free joint: world force
             # at the body origin = trunk CoM, torque in trunk axes).
             w = d.qvel[td + 3:td + 6]
             F_drive[j] = Rt.T @ (mt * (qa[:3] - g) - d.qfrc_applied[td:td + 3])
             M_drive[j] = It @ qa[3:] + np.cross(w, It @ w) - d.qfrc_applied[td + 3:td + 6]
         u, ud, udd = rec[:, 0].copy(), rec[:, 1].copy(), qacc_f[:, 0].copy()
-        Fpack = -Fp
-        Mpack = np.cross(r, -Fp) - Mp
+        Fpack = -np.einsum("nij,nj->ni", R_pt, Fp)
+        Mpack = np.cross(r, Fpack) - np.einsum("nij,nj->ni", R_pt, Mp)
         info = {"engine": self.name, "dt_s": self.h_s, "native_drive": self.lib is not None,
                 "trunk_qacc_error": qacc_err, "Fpack_drive_N": F_drive, "Mpack_drive_Nm": M_drive,
                 "r_pack_m": r}
@@ -346,12 +369,25 @@ class MujocoEngine:
             out["Fp_y_elastic_N"] = elastic - bl["dk_N_per_m"] * np.maximum(u - bl["knee_m"], 0.0)
         extra = {"Fp_y_effects_N": Fp[:, 1] - out["Fp_y_elastic_N"] - out["Fp_y_damping_N"] - out["Fp_y_inertial_N"]}
         k = 1
+        ry, ryd, rydd = u.copy(), ud.copy(), udd.copy()
         if self.tissue:
-            out["u_m"], out["u_dot_mps"], out["u_ddot_mps2"] = u + rec[:, 2], ud + rec[:, 3], udd + qacc_f[:, 1]
+            ry, ryd, rydd = ry + rec[:, 2], ryd + rec[:, 3], rydd + qacc_f[:, 1]
             extra["w_tissue_m"] = rec[:, 2].copy()
             k += 1
         if self.lateral:
             extra["z_lateral_m"] = rec[:, 2 * k].copy()
+            k += 1
+        if self.roll:  # the pack CoM's slide along y_t, and F_py along y_t for the split (pack axes roll)
+            ph, phd, phdd = rec[:, 2 * k], rec[:, 2 * k + 1], qacc_f[:, k]
+            hp = self.efx[12]
+            ry = ry + hp * (1 - np.cos(ph))
+            ryd = ryd + hp * np.sin(ph) * phd
+            rydd = rydd + hp * (np.sin(ph) * phdd + np.cos(ph) * phd ** 2)
+            extra["phi_roll_rad"] = ph.copy()
+            F_y_trunk = -Fpack[:, 1]
+            extra["Fp_y_effects_N"] = (F_y_trunk - out["Fp_y_elastic_N"] - out["Fp_y_damping_N"]
+                                       - out["Fp_y_inertial_N"])
+        out["u_m"], out["u_dot_mps"], out["u_ddot_mps2"] = ry, ryd, rydd
         out.update(state=rec.copy(), extra=extra)
         info["effects"] = [e.name for e in self.pack.effects]
         return out

@@ -78,6 +78,7 @@ class MeasuredPack:
     r_m: np.ndarray
     tilt_rad: np.ndarray
     fit_rms_m: np.ndarray
+    roll_rad: np.ndarray     # rotation of the pack relative to the trunk about x_t (the pack_roll angle)
     pack_motion: TrunkMotion = field(repr=False, compare=False)
 
     def columns(self) -> dict[str, np.ndarray]:
@@ -120,8 +121,9 @@ def measure_pack(pack: Pack, trunk: TrunkMotion, marker_world_m: np.ndarray, lab
     Fpack = -np.einsum("nij,nj->ni", R_pt, Fp)
     Mpack = np.cross(r, Fpack) - np.einsum("nij,nj->ni", R_pt, Mp)
     tilt = Rotation.from_matrix(R_pt).magnitude()
+    roll = np.arctan2(R_pt[:, 2, 1], R_pt[:, 1, 1])
     u = r[:, 1] - pack.d_m[1]
     sp = CubicSpline(trunk.time_s - trunk.t0_s, u)
     tau = trunk.time_s - trunk.t0_s
     return MeasuredPack(time_s=trunk.time_s, u_m=u, u_dot_mps=sp(tau, 1), u_ddot_mps2=sp(tau, 2), Fp_N=Fp,
-                        Mp_Nm=Mp, Fpack_N=Fpack, Mpack_Nm=Mpack, r_m=r, tilt_rad=tilt, fit_rms_m=rms, pack_motion=pm)
+                        Mp_Nm=Mp, Fpack_N=Fpack, Mpack_Nm=Mpack, r_m=r, tilt_rad=tilt, fit_rms_m=rms, roll_rad=roll, pack_motion=pm)

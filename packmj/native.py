@@ -25,7 +25,7 @@ from pathlib import Path
 import mujoco
 
 ABI = 3
-CHAIN_ABI = 2
+CHAIN_ABI = 3
 
 
 class DriveCtx(ctypes.Structure):
@@ -45,13 +45,14 @@ class DriveCtx(ctypes.Structure):
         ("status", ctypes.c_int),
         ("u_ddot", ctypes.c_double),
         ("nfree", ctypes.c_int),
-        ("free_dof", ctypes.c_int * 3),
-        ("free_qpos", ctypes.c_int * 3),
+        ("free_dof", ctypes.c_int * 4),
+        ("free_qpos", ctypes.c_int * 4),
         ("tissue", ctypes.c_int),
         ("lateral", ctypes.c_int),
+        ("roll", ctypes.c_int),
         ("trunk_body", ctypes.c_int),
         ("pack_body", ctypes.c_int),
-        ("efx", ctypes.c_double * 10),
+        ("efx", ctypes.c_double * 13),
     ]
 
 
@@ -134,7 +135,7 @@ def load_chain() -> ctypes.CDLL | None:
     lib.packmj_chain.restype = ctypes.c_int
     lib.packmj_chain.argtypes = [ctypes.c_int, ctypes.c_int, dp, dp, dp, dp, dp, dp, dp, dp, ip]
     lib.packmj_chain_fx.restype = ctypes.c_int
-    lib.packmj_chain_fx.argtypes = [ctypes.c_int, ctypes.c_int, dp, dp, dp, ctypes.c_double, dp, dp, ctypes.c_int,
+    lib.packmj_chain_fx.argtypes = [ctypes.c_int, ctypes.c_int, dp, dp, dp, ctypes.c_double, dp, dp, dp,
                                     ctypes.c_int, dp, ip]
     return lib
 

@@ -100,17 +100,21 @@ def _initial_state(pack: Pack, trial: Trial, meas: MeasuredPack | None) -> tuple
         return static_state(pack, g_p), "static state at the first sample"
     x = list(static_state(pack, g_p))
     s0, sd0 = float(meas.u_m[0]), float(meas.u_dot_mps[0])
-    k = 2
+    from scipy.interpolate import CubicSpline
+
+    k, how = 2, "measured pack state at the first sample"
     if pack.effect("tissue_compliance") is not None:
         s0 -= x[2]
-        k = 4
+        k, how = 4, how + " (tissue at its static deflection)"
     x[0], x[1] = s0, sd0
     if pack.effect("lateral_slide") is not None:
-        from scipy.interpolate import CubicSpline
-
         z = meas.r_m[:, 2] - pack.d_m[2]
         x[k], x[k + 1] = float(z[0]), float(CubicSpline(trial.time_s, z)(trial.time_s[0], 1))
-    return tuple(x), "measured pack state at the first sample" + (" (tissue at its static deflection)" if k == 4 else "")
+        k += 2
+    if pack.effect("pack_roll") is not None:
+        ph = meas.roll_rad
+        x[k], x[k + 1] = float(ph[0]), float(CubicSpline(trial.time_s, ph)(trial.time_s[0], 1))
+    return tuple(x), how
 
 
 def _strides(trial: Trial) -> list[dict]:

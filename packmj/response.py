@@ -21,8 +21,8 @@ OUTPUT_COLUMNS = (
 #: Extra columns: the split of Fp_y_N into its suspension parts (they sum to Fp_y_N).
 SPLIT_COLUMNS = ("Fp_y_elastic_N", "Fp_y_damping_N", "Fp_y_inertial_N")
 #: Columns that follow for a pack with effects: the law effects' part of Fp_y_N (preload, friction; the
-#: bilinear stiffness is in Fp_y_elastic_N), the tissue deflection w and the lateral slide z.
-EFFECT_COLUMNS = ("Fp_y_effects_N", "w_tissue_m", "z_lateral_m")
+#: bilinear stiffness is in Fp_y_elastic_N), the tissue deflection w, the lateral slide z, the roll angle phi.
+EFFECT_COLUMNS = ("Fp_y_effects_N", "w_tissue_m", "z_lateral_m", "phi_roll_rad")
 
 
 @dataclass(frozen=True)

@@ -62,6 +62,8 @@ def hidden(name: str) -> tuple:
         "bilinear_stiffness": ({"dk_N_per_m": u(0.5, 1.0) * BASE.suspension.a[0], "knee_m": sag + u(-0.003, 0.003)},
                                {"dk_N_per_m": 0.10, "knee_m": 0.10}),
         "mass_error": ({"dm_kg": float(r.choice([-1, 1])) * u(1.5, 3.0)}, {"dm_kg": 0.10}),
+        "pack_roll": ({"k_Nm_per_rad": u(40.0, 150.0), "c_Nms_per_rad": u(4.0, 12.0)},
+                      {"k_Nm_per_rad": 0.10, "c_Nms_per_rad": 0.30}),
     }[name]
 
 

@@ -8,7 +8,7 @@ import pytest
 
 import packmj as pm
 from packmj.analytic import AnalyticEngine, static_state
-from packmj.chain import EFX, effect_forcing, efx_of, integrate_effects
+from packmj.chain import EFX, FL_LATERAL, FL_ROLL, FL_TISSUE, efx_of, integrate_effects, kinematic_rows
 from packmj.cli import main
 from packmj.effects import CATALOGUE, make_effect
 from packmj.engine import MujocoEngine, model_xml
@@ -23,8 +23,10 @@ FRICTION = E("back_friction", {"mu": 0.4, "v_smooth_mps": 0.02})
 PRELOAD = E("strap_preload", {"F0_N": 25.0})
 BILINEAR = E("bilinear_stiffness", {"dk_N_per_m": 3000.0, "knee_m": -0.02})
 MASS = E("mass_error", {"dm_kg": 1.5})
+ROLL = E("pack_roll", {"k_Nm_per_rad": 150.0, "c_Nms_per_rad": 4.0})
 ONE_EACH = {"tissue": (TISSUE,), "lateral": (LATERAL,), "friction": (FRICTION,), "preload": (PRELOAD,),
-            "bilinear": (BILINEAR,), "mass": (MASS,), "all": (TISSUE, LATERAL, FRICTION, PRELOAD, BILINEAR, MASS)}
+            "bilinear": (BILINEAR,), "mass": (MASS,), "roll": (ROLL,),
+            "all": (TISSUE, LATERAL, FRICTION, PRELOAD, BILINEAR, MASS, ROLL)}
 
 
 def with_effects(pack, effects):
@@ -62,7 +64,8 @@ def test_mujoco_effect_joints_match_the_analytic_twin(case, pack3d, trunk3d):
         return
     np.testing.assert_allclose(mj.state, ref.state, rtol=0, atol=1e-9)
     split = ref.Fp_y_elastic_N + ref.Fp_y_damping_N + ref.Fp_y_inertial_N + ref.extra["Fp_y_effects_N"]
-    np.testing.assert_allclose(split, ref.Fp_N[:, 1], rtol=0, atol=1e-9 * np.max(np.abs(ref.Fp_N[:, 1])))
+    # the parts sum to the suspension's force along y_t (= Fp_y unless the pack rolls: then -Fpack_y, trunk axes)
+    np.testing.assert_allclose(split, -ref.Fpack_N[:, 1], rtol=0, atol=1e-9 * np.max(np.abs(ref.Fp_N[:, 1])))
 
 
 def test_python_drive_twin_matches_the_compiled_one(pack3d):
@@ -78,14 +81,17 @@ def test_chain_numpy_twin_equals_the_c_kernel(pack3d, trunk3d):
     pack = with_effects(pack3d, ONE_EACH["all"]).resolved()
     h = 1e-3
     n = 400
-    F = effect_forcing(pack, trunk3d.evaluate_since_start(0.5 * h * np.arange(2 * n + 1)))
+    K = kinematic_rows(trunk3d.evaluate_since_start(0.5 * h * np.arange(2 * n + 1)))
+    K = np.vstack([K, 0.9 * K])  # a different set for the friction's normal force
     th = np.array([[*pack.suspension.a, *pack.suspension.b, *pack.suspension.c]] * 3) * [[1.0], [1.1], [0.9]]
     ef = np.array([efx_of(pack.effects)] * 3)
     ef[1, EFX.index("mu")] = 0.0
-    x0 = np.array([[-0.02, 0.01, -0.012, 0.0, 0.003, 0.0]] * 3)
-    a = integrate_effects(th, pack.mass_kg, F, h, x0, ef, tissue=True, lateral=True, native=True)
-    b = integrate_effects(th, pack.mass_kg, F, h, x0, ef, tissue=True, lateral=True, native=False)
-    for k in ("u_m", "u_ddot_mps2", "w_m", "z_m", "z_ddot_mps2", "F_s_N"):
+    x0 = np.array([[-0.02, 0.01, -0.012, 0.0, 0.003, 0.0, 0.02, -0.1]] * 3)
+    geom = np.concatenate([pack.d_m, pack.J_kgm2.ravel()])
+    flags = FL_TISSUE | FL_LATERAL | FL_ROLL
+    a = integrate_effects(th, pack.mass_kg, K, h, x0, ef, geom, flags=flags, native=True)
+    b = integrate_effects(th, pack.mass_kg, K, h, x0, ef, geom, flags=flags, native=False)
+    for k in ("u_m", "u_ddot_mps2", "w_m", "z_m", "z_ddot_mps2", "phi_rad", "phi_ddot_radps2", "F_s_N"):
         np.testing.assert_allclose(getattr(a, k), getattr(b, k), rtol=0, atol=1e-12 * np.max(np.abs(getattr(b, k))))
 
 
@@ -124,6 +130,35 @@ def test_tissue_and_lateral_slide_follow_their_linear_frequency_responses(engine
                           (r.extra["w_tissue_m"], w_s + (W * ph).imag, abs(W)),
                           (r.extra["z_lateral_m"], (Zp * ph).imag, abs(Zp))):
         assert np.max(np.abs(sim - ref)) <= 2e-5 * amp, np.max(np.abs(sim - ref)) / amp
+
+
+@pytest.mark.parametrize("engine", ["mujoco", "analytic"])
+def test_roll_and_lateral_slide_follow_their_linear_frequency_response(engine):
+    """Upright trunk oscillating sideways: the lateral slide z and the roll phi about a pivot h above the CoM form a
+    linear 2-DOF system at small angles (the pendulum's gravity stiffness m g h adds to k_r):
+      z:   (k_z + i w c_z - m w^2) Z + m h w^2 Phi = -m A
+      phi: m h w^2 Z + (k_r + i w c_r + m g h - (J_xx + m h^2) w^2) Phi = m h A.
+    Started on the periodic solution, z and phi equal the phasors to 1e-3 of their amplitudes (phi ~ 0.01 rad:
+    the sin/cos terms are second order)."""
+    m, hp, Jxx, g = 11.5, 0.25, 0.3, 9.81
+    kz, cz = LATERAL["k_N_per_m"], LATERAL["c_Ns_per_m"]
+    kr, cr = ROLL["k_Nm_per_rad"], ROLL["c_Nms_per_rad"]
+    pack = with_effects(pm.Pack(m, ((Jxx, 0, 0), (0, 0.2, 0), (0, 0, 0.25)), (-0.22, 0.05, 0.0),
+                                pm.Suspension((4500.0, 0, 0), (120.0, 0, 0), (0.8, 0, 0))), (LATERAL, ROLL))
+    f, Zb = 1.0, 0.015
+    w = 2 * np.pi * f
+    A = -Zb * w * w
+    K = np.array([[kz + 1j * w * cz - m * w * w, m * hp * w * w],
+                  [m * hp * w * w, kr + 1j * w * cr + m * g * hp - (Jxx + m * hp * hp) * w * w]])
+    Zp, Pp = np.linalg.solve(K, [-m * A, m * hp * A])
+    u_s = -m * g / 4500.0
+    tr = _sine_trunk(0.0, Zb, f)
+    x0 = (u_s, 0.0, Zp.imag, (1j * w * Zp).imag, Pp.imag, (1j * w * Pp).imag)
+    r = (MujocoEngine if engine == "mujoco" else AnalyticEngine)(pack, tr).run(*x0)
+    ph = np.exp(1j * w * tr.time_s)
+    assert 0.005 < abs(Pp) < 0.05
+    for sim, ref, amp in ((r.extra["z_lateral_m"], (Zp * ph).imag, abs(Zp)), (r.extra["phi_roll_rad"], (Pp * ph).imag, abs(Pp))):
+        assert np.max(np.abs(sim - ref)) <= 1e-3 * amp, np.max(np.abs(sim - ref)) / amp
 
 
 def _rest_trunk(tilt_rad=0.0, duration_s=6.0):
@@ -189,10 +224,10 @@ def test_steady_state_with_effects(engine):
     from packmj.gait import WalkingGait, walking_trunk_motion
     from packmj.simulate import as_cycle, steady_state
 
-    pack = with_effects(pm.default_pack(), (TISSUE, LATERAL, FRICTION, PRELOAD))
+    pack = with_effects(pm.default_pack(), (TISSUE, LATERAL, FRICTION, PRELOAD, ROLL))
     tr = walking_trunk_motion(WalkingGait(), n_cycles=1, sample_rate_hz=200.0)
     ss = steady_state(pack, tr, engine=engine)
-    assert ss.residual < 1e-6 and len(ss.x0) == 6
+    assert ss.residual < 1e-6 and len(ss.x0) == 8
     again = (MujocoEngine if engine == "mujoco" else AnalyticEngine)(pack, as_cycle(tr)).run(*ss.x0)
     assert np.max(np.abs(np.array(again.final_state) - ss.x0)) < 1e-6
 

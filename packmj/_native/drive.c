@@ -34,10 +34,10 @@ typedef struct {
   double* M;              /* nv*nv scratch */
   int status;             /* 0 ok, 1 callback time off the reference grid */
   double u_ddot;          /* x of the last evaluation */
-  int nfree;              /* free dofs: 1 (pack slide) + tissue + lateral */
-  int free_dof[3];        /* dof addresses: pack slide first */
-  int free_qpos[3];       /* their qpos addresses */
-  int tissue, lateral;    /* which extra dofs exist: free_dof[1..] in this order */
+  int nfree;              /* free dofs: 1 (pack slide) + tissue + lateral + roll */
+  int free_dof[4];        /* dof addresses: pack slide first */
+  int free_qpos[4];       /* their qpos addresses */
+  int tissue, lateral, roll; /* which extra dofs exist: free_dof[1..] in this order */
   int trunk_body, pack_body;
   double efx[PACKMJ_NEFX];/* effect parameters (suspension.h layout) */
 } packmj_ctx;
@@ -65,8 +65,15 @@ static double pack_force_x(const mjModel* m, const mjData* d, const packmj_ctx* 
   }
   const double* w = d->qvel + t + 3;
   const double* al = qa + 3;
-  double vy = d->qvel[c->free_dof[0]] + (c->tissue ? d->qvel[c->free_dof[1]] : 0.0);
-  double vz = c->lateral ? d->qvel[c->free_dof[c->nfree - 1]] : 0.0;
+  int k = 1;
+  double vy = d->qvel[c->free_dof[0]], vz = 0.0;
+  if (c->tissue) vy += d->qvel[c->free_dof[k++]];
+  if (c->lateral) vz += d->qvel[c->free_dof[k++]];
+  if (c->roll) { /* the CoM swings about the pivot h above it: r' += phi' (0, h sin phi, -h cos phi) */
+    double ph = d->qpos[c->free_qpos[k]], phd = d->qvel[c->free_dof[k]], hp = c->efx[PACKMJ_HROLL];
+    vy += hp * sin(ph) * phd;
+    vz -= hp * cos(ph) * phd;
+  }
   double wr = w[0] * r[0] + w[1] * r[1] + w[2] * r[2], ww = w[0] * w[0] + w[1] * w[1] + w[2] * w[2];
   double ax = at[0] + (al[1] * r[2] - al[2] * r[1]) + (w[0] * wr - ww * r[0]) + 2.0 * (w[1] * vz - w[2] * vy);
   return m->body_mass[bp] * (ax - gt[0]);
@@ -87,11 +94,11 @@ static void packmj_control(const mjModel* m, mjData* d) {
   mj_fullM(m, d, M);
   double u = d->qpos[c->pack_qpos], ud = d->qvel[p];
   double Fe = signed_cubic(c->a, u), Fd = signed_cubic(c->b, ud);
-  double Fl = (nf > 1 || c->efx[PACKMJ_F0] != 0.0 || c->efx[PACKMJ_DK] != 0.0 || c->efx[PACKMJ_MU] != 0.0)
+  double Fl = (c->efx[PACKMJ_F0] != 0.0 || c->efx[PACKMJ_DK] != 0.0 || c->efx[PACKMJ_MU] != 0.0)
                   ? packmj_law_extra(c->efx, u, ud, c->efx[PACKMJ_MU] != 0.0 ? pack_force_x(m, d, c, qa) : 0.0)
                   : 0.0;
   /* free rows: A = M_ff, b = -h_f - M_ft qa (+ suspension on the pack row) */
-  double A[3][3], b[3], e[3] = {1.0, 0.0, 0.0};
+  double A[4][4], b[4], e[4] = {1.0, 0.0, 0.0, 0.0};
   for (int i = 0; i < nf; i++) {
     int di = c->free_dof[i];
     b[i] = -(d->qfrc_bias[di] - d->qfrc_passive[di]);
@@ -99,13 +106,13 @@ static void packmj_control(const mjModel* m, mjData* d) {
     for (int j = 0; j < nf; j++) A[i][j] = M[di * nv + c->free_dof[j]];
   }
   b[0] += Fl - Fe - Fd;
-  double x, af[3];
+  double x, af[4];
   if (nf == 1) {
     x = solve_udd(b[0], A[0][0], c->c[1], c->c[2]);
     af[0] = x;
   } else {
     /* y = A^-1 b, v = A^-1 e (Gaussian elimination; A is symmetric positive definite) */
-    double y[3], v[3];
+    double y[4], v[4];
     for (int i = 0; i < nf; i++) { y[i] = b[i]; v[i] = e[i]; }
     for (int col = 0; col < nf; col++) {
       double piv = A[col][col];

@@ -24,7 +24,7 @@ static inline double packmj_solve_cubic(double R, double M, double c2, double c3
 
 /* Effect parameters (packmj/effects.py; the same layout in chain.c, drive.c and chain.py EFX_*). */
 enum { PACKMJ_KT, PACKMJ_CT, PACKMJ_MC, PACKMJ_KZ, PACKMJ_CZ, PACKMJ_MU, PACKMJ_VS, PACKMJ_F0, PACKMJ_DK,
-       PACKMJ_KNEE, PACKMJ_NEFX };
+       PACKMJ_KNEE, PACKMJ_KR, PACKMJ_CR, PACKMJ_HROLL, PACKMJ_NEFX };
 
 /* The law effects' force on the pack along y_t: strap preload F0, bilinear stiffness dk above the knee,
  * back friction -mu N tanh(u_dot / vs) with N = sqrt(Fx^2 + 1 N^2) (Fx: force on the pack normal to the back). */
