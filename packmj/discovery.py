@@ -67,6 +67,8 @@ BIC_STRONG = 10.0
 #: Held-out losses closer than this fraction of the noise floor (one unit per channel) are equivalent in practice:
 #: a candidate "better" by less fits a few hundredths of the noise variance better (flexibility, not physics).
 EQUIV_FRACTION = 0.02
+#: Candidates whose all-cycle fit removes less than this fraction of the (training) gap are not cross-validated.
+CV_MIN = 0.1
 ALPHA = 0.05
 #: Cycles starting this soon after a trial's first sample are not used (the initial state's transient), s.
 BURN_IN_S = 0.5
@@ -338,14 +340,22 @@ class Data:
         return list(self.pool.map(lambda t: predict(t, packs, self.m), self.trials))
 
     def set_sigma(self, preds: list[dict]) -> None:
-        """Per channel: RMS over the cycle of the cycle-to-cycle SD of the residual (its noise and non-repeatable
-        part), the unit of every weighted residual."""
+        """Per channel: RMS over the cycle of the cycle-to-cycle SD of the residual within each trial, pooled over
+        trials (noise and step-to-step variability; not the differences between trials, which an effect that
+        depends on speed or cadence would put there): the unit of every weighted residual."""
         for ch in CHANNELS:
-            d = self.curves(preds, ch, 0)
-            d = d[1] - d[0]
-            sd = float(np.sqrt(np.mean(np.var(d, axis=0, ddof=1))))
-            floor = 1e-5 if ch.endswith("_m") else 0.05
-            self.sigma[ch] = max(sd, floor)
+            sim, meas = self.curves(preds, ch, 0)
+            d = meas - sim
+            trial_of = np.array([i for i, _ in self.cycles])
+            ss, dof = 0.0, 0
+            for i in np.unique(trial_of):
+                di = d[trial_of == i]
+                if len(di) >= 2:
+                    ss += float(np.sum((di - di.mean(axis=0)) ** 2)) / d.shape[1]
+                    dof += len(di) - 1
+            var = ss / dof if dof else float(np.mean(np.var(d, axis=0, ddof=1)))
+            floor = 1e-5 if ch.endswith("_m") else (1e-5 if ch.endswith("_rad") else 0.05)
+            self.sigma[ch] = max(math.sqrt(var), floor)
 
     def curves(self, preds: list[dict], ch: str, member: int = 0, cyc_ids=None):
         """(sim, meas) cycle curves (K, 101) of the cycles cyc_ids (default all)."""
@@ -405,6 +415,7 @@ class Fit:
     sd_x: np.ndarray = field(default_factory=lambda: np.zeros(0))
     converged: bool = True
     failed: str = ""                   # why the fit could not be used (a diverged prediction), else ""
+    cv_skipped: bool = False           # not cross-validated: its all-cycle fit removes < CV_MIN of the gap
 
 
 def _fit_x(data: Data, model: Model, x0: np.ndarray, cyc_mask: np.ndarray, max_nfev: int):
@@ -436,9 +447,11 @@ def _fit_x(data: Data, model: Model, x0: np.ndarray, cyc_mask: np.ndarray, max_n
     return sol
 
 
-def fit_model(data: Data, model: Model, x_start=None, *, folds: int = FOLDS, max_nfev: int = 30) -> Fit:
+def fit_model(data: Data, model: Model, x_start=None, *, folds: int = FOLDS, max_nfev: int = 30,
+              cv_below: float | None = None) -> Fit:
     """Fit a model's parameters on all cycles (from the best of its components' starts or x_start), then
-    cross-validate by whole cycles."""
+    cross-validate by whole cycles -- unless the all-cycle fit's loss is above ``cv_below`` (a fit that cannot
+    remove a useful part of the gap even on the cycles it saw cannot on held-out ones: ``cv_skipped``)."""
     K = data.n_cycles
     allc = np.ones(K, dtype=bool)
     if model.n == 0:
@@ -459,6 +472,8 @@ def fit_model(data: Data, model: Model, x_start=None, *, folds: int = FOLDS, max
     preds = data.predict([model.pack(x)])
     if not _finite(preds):
         return _failed(model, x, "the fitted model's simulation diverges in a trial")
+    if cv_below is not None and float(np.sum(sol.fun ** 2)) > cv_below:
+        return Fit(model, x, model.reported(x), float(np.sum(sol.fun ** 2)), np.array([]), [], preds, cv_skipped=True)
     J = sol.jac
     corr_max, sd = 0.0, np.full(len(x), np.nan)
     try:
@@ -660,7 +675,16 @@ def _discover(data: Data, pack: Pack, *, max_effects, candidates, progress, phas
             comp = component(name, pack, s_all)
             model = replace(current.model, components=current.model.components + (comp,))
             say(f"candidate {name}")
-            f = fit_model(data, model, current.x)
+            M = sum(len(ii) for t in data.trials for ii in t.idx) * len(CHANNELS)  # the training noise floor
+            f = fit_model(data, model, current.x, cv_below=current.train_loss - CV_MIN * (current.train_loss - M))
+            if f.cv_skipped:
+                tr = (current.train_loss - f.train_loss) / max(current.train_loss - M, 1e-300)
+                rows.append({"effect": name, "score": tr, "heldout_nrmse": {},
+                             "params": {k: v for k, v in f.params.items() if k.startswith(name + ".")},
+                             "p_value": 1.0, "explained": tr, "delta_bic": _bic(data, f) - _bic(data, current),
+                             "n_params": comp.n, "cv": f"skipped: removes {100 * tr:.0f} % of the gap even on the "
+                                                      f"cycles it was fitted to (< {100 * CV_MIN:.0f} %)"})
+                continue
             if f.failed:
                 rows.append({"effect": name, "score": -math.inf, "heldout_nrmse": {}, "params": {}, "p_value": 1.0,
                              "explained": -math.inf, "delta_bic": math.inf, "failed": f.failed})
@@ -701,7 +725,8 @@ def _discover(data: Data, pack: Pack, *, max_effects, candidates, progress, phas
 
 def _decide(rows, fits, current: Fit, gap_cur: float) -> tuple[str | None, str]:
     """The winner among the candidates (rows best first), or None with the reason (see the module docstring)."""
-    ok = [r for r in rows if r["p_value"] < ALPHA and r["explained"] >= MIN_EXPLAINED and not r.get("failed")]
+    ok = [r for r in rows if r["p_value"] < ALPHA and r["explained"] >= MIN_EXPLAINED and not r.get("failed")
+          and not r.get("cv")]
     if not ok:
         best = rows[0] if rows else None
         if best is None:
@@ -876,6 +901,10 @@ def report_md(d: Discovery, js: dict) -> str:
             for r in s.ranking:
                 if r.get("failed"):
                     lines.append(f"| {r['effect']} | — | — | — | not usable: {r['failed']} |")
+                    continue
+                if r.get("cv"):
+                    lines.append(f"| {r['effect']} | {100 * r['explained']:.0f} % (training) | — | "
+                                 f"{r['delta_bic']:.1f} | not cross-validated ({r['cv']}) |")
                     continue
                 pr = ", ".join(f"{k.split('.', 1)[1]} = {v:.4g}" for k, v in r["params"].items())
                 lines.append(f"| {r['effect']} | {100 * r['explained']:.0f} % | {r['p_value']:.4f} | "

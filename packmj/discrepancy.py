@@ -94,9 +94,9 @@ class ChannelGap:
 
 
 def _display_unit(channel: str) -> tuple[float, str]:
-    """(scale, unit) for reporting a channel named with its unit suffix (u_m in mm)."""
+    """(scale, unit) for reporting a channel named with its unit suffix (u_m in mm, angles in degrees)."""
     for suffix, scale, unit in (("_mps2", 1.0, "m/s^2"), ("_mps", 1.0, "m/s"), ("_Nm", 1.0, "N m"), ("_N", 1.0, "N"),
-                                ("_m", 1e3, "mm")):
+                                ("_m", 1e3, "mm"), ("_rad", 180.0 / 3.141592653589793, "deg")):
         if channel.endswith(suffix):
             return scale, unit
     return 1.0, ""

@@ -13,7 +13,6 @@ import argparse
 import time
 
 import mujoco
-import numpy as np
 
 import packmj as pm
 from packmj.engine import MujocoEngine, build_model

@@ -12,7 +12,7 @@ import pytest
 
 import packmj as pm
 from packmj.cli import main
-from packmj.discovery import CHANNELS, discover_files
+from packmj.discovery import discover_files
 from packmj.effects import CATALOGUE, make_effect
 from packmj.gait import WalkingGait
 from packmj.markermap import load_marker_map

@@ -279,3 +279,22 @@ def test_rig_and_identify_refuse_packs_with_effects(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "[effects.tissue_compliance]" in err and "packmj rig simulate" in err
     assert not (tmp_path / "rig.csv").exists()
+
+
+def test_cli_simulate_and_synth_with_effects(tmp_path, capsys):
+    """simulate writes the effect columns; synth with a truth pack that has effects writes the stated pack
+    (no [effects]) as pack.toml and the truth as truth_pack.toml."""
+    import pandas as pd
+
+    pack = tmp_path / "wet.toml"
+    pack.write_text(pack_to_toml(with_effects(pm.default_pack(), (TISSUE, ROLL, PRELOAD))))
+    trunk = tmp_path / "trunk.csv"
+    assert main(["gait", str(trunk), "--cycles", "2"]) == 0
+    out = tmp_path / "sim.csv"
+    assert main(["simulate", str(trunk), "--pack", str(pack), "--out", str(out)]) == 0
+    df = pd.read_csv(out)
+    assert {"Fp_y_effects_N", "w_tissue_m", "phi_roll_rad"} <= set(df.columns) and "z_lateral_m" not in df.columns
+    np.testing.assert_allclose(df.Fp_y_effects_N, PRELOAD["F0_N"], atol=1e-6)  # no friction: the preload alone
+    d = tmp_path / "lab"
+    assert main(["synth", "--pack", str(pack), "--out", str(d), "--cycles", "3"]) == 0
+    assert load_pack(d / "pack.toml").effects == () and load_pack(d / "truth_pack.toml").effects == load_pack(pack).effects
