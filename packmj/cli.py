@@ -120,6 +120,10 @@ def cmd_replay(args) -> int:
     res = replay(args.trials, pack, mm, grf=args.grf, engine=args.engine, sim_mode=args.sim)
     with _NewDir(out):
         paths = write_replay(res, out)
+        if args.opensim:
+            from .opensim import write_external_loads
+
+            paths.update(write_external_loads(res, out, body=args.opensim_body))
     print(summary_text(res))
     print(f"wrote {', '.join(str(p) for p in paths.values())}")
     return 0
@@ -374,6 +378,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--cutoff", type=float, metavar="HZ", help="low-pass cut-off (default 15 Hz or the map's)")
     r.add_argument("--cycle-side", choices=("left", "right"), help="gait cycle = heel strike to heel strike of this "
                    "side (default left, or the map's)")
+    r.add_argument("--opensim", action="store_true", help="also write DIR/<trial>_pack_loads.mot + .xml: the pack's "
+                   "load on the trunk as OpenSim ExternalLoads (ground frame, Y up)")
+    r.add_argument("--opensim-body", default="torso", metavar="BODY", help="OpenSim body the load is applied to "
+                   "(default torso)")
     r.set_defaults(func=cmd_replay)
 
     dc = sub.add_parser("discover", help="find the effect missing from the model, add it, show the gap shrink",
