@@ -124,6 +124,10 @@ def cmd_replay(args) -> int:
             from .opensim import write_external_loads
 
             paths.update(write_external_loads(res, out, body=args.opensim_body))
+        if args.figures:
+            from .figures import paper_figures
+
+            paths.update(paper_figures(res, out))
     print(summary_text(res))
     print(f"wrote {', '.join(str(p) for p in paths.values())}")
     return 0
@@ -382,6 +386,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "load on the trunk as OpenSim ExternalLoads (ground frame, Y up)")
     r.add_argument("--opensim-body", default="torso", metavar="BODY", help="OpenSim body the load is applied to "
                    "(default torso)")
+    r.add_argument("--figures", action="store_true", help="also write DIR/fig_displacement.{png,svg} and "
+                   "DIR/fig_forces.{png,svg} in the layout of the paper's Figs. 6-11")
     r.set_defaults(func=cmd_replay)
 
     dc = sub.add_parser("discover", help="find the effect missing from the model, add it, show the gap shrink",

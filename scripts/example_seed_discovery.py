@@ -12,7 +12,8 @@ for human soft tissue. Here, in the virtual lab:
 4. ``packmj discover`` names ``tissue_compliance`` and fits it; replay with pack_discovered.toml: the extra
    harmonic is gone.
 
-Run: python scripts/example_seed_discovery.py   (about a minute)
+Run: python scripts/example_seed_discovery.py [DIR]   (about a minute; DIR keeps the outputs: discovery report,
+paper-style figures before (rig_pack_*) and after (discovered_pack_*))
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from pathlib import Path
 
 import packmj as pm
 from packmj.discovery import discover_files, write_discovery
+from packmj.figures import paper_figures
 from packmj.effects import make_effect
 from packmj.identify import identify_rig_harmonic
 from packmj.markermap import load_marker_map
@@ -64,18 +66,19 @@ def run(out_dir: Path, n_repeats: int = N_REPEATS, progress=print) -> dict:
     d, _ = discover_files([t["c3d"] for t in trials], rig_pack, mm, progress=progress)
     paths = write_discovery(d, out_dir)
     after = replay([t["c3d"] for t in trials], pm.load_pack(paths["pack"]), mm)
+    figs = {**paper_figures(before, out_dir, name="rig_pack"), **paper_figures(after, out_dir, name="discovered_pack")}
     js = d.to_json()
     return {"rig_a1": rig_fit.theta[0], "rig_b1": rig_fit.theta[3], "effect": js["effect"], "params": js["params"],
             "high_before": high_band(before.metrics["Fp_y_N"]), "high_after": high_band(after.metrics["Fp_y_N"]),
             "k6_before": {h["k"]: h for h in before.metrics["Fp_y_N"]["harmonics"]}[6]["amplitude_ratio"],
             "k6_after": {h["k"]: h for h in after.metrics["Fp_y_N"]["harmonics"]}[6]["amplitude_ratio"],
             "gap_before": js["gap_before"], "gap_after": js["gap_after"], "evidence": js["evidence"],
-            "cycles": d.n_cycles, "report": paths["md"]}
+            "cycles": d.n_cycles, "report": paths["md"], "figures": figs}
 
 
-def main():
+def main(keep: str | None = None):
     with tempfile.TemporaryDirectory() as tmp:
-        r = run(Path(tmp))
+        r = run(Path(keep or tmp))
         print(f"stiff-rig suspension: a1 = {r['rig_a1']:.0f} N/m, b1 = {r['rig_b1']:.1f} N s/m")
         print(f"replay with the rig pack: F_py stride harmonics 4-8 sim/meas {r['high_before']:.2f} "
               f"(k = 6: {r['k6_before']:.2f})")
@@ -86,4 +89,6 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+
+    main(sys.argv[1] if len(sys.argv) > 1 else None)  # optional: a folder to keep the outputs in

@@ -1,0 +1,141 @@
+"""Figures in the layout of the paper's Figures 6-11 (matplotlib; PNG and SVG), one pair per condition.
+
+- ``displacement``: (a) the pack's displacement along the back u, simulated (red) and measured (blue), mean (solid)
+  +- one SD (dashed) over the gait cycle; (b) the measured vertical trunk CoM displacement (blue), as Figs. 6, 8, 10.
+- ``forces``: the pack interaction forces in the pack coordinate system, (a) longitudinal F_py, (b) normal F_px,
+  (c) lateral F_pz, simulated and measured as above, as Figs. 7, 9, 11.
+
+Every panel shades the gait phases of the cycle side from the cycles' mean events: double support (darker) and
+swing (lighter); stance is left white. The caption line names the condition: cycles, trials, walking speed (the
+trunk CoM's mean horizontal speed over the cycles), pack mass, and the phases.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .errors import PackmjError
+
+RED, BLUE = "#d62728", "#1f77b4"
+
+
+def _phase_spans(phases: dict):
+    """(double support spans, swing span) in % from a cycles.phase_summary dict; None where unknown."""
+    ds = [s for s in (phases.get("double_support_pct") or []) if s]
+    return ds, phases.get("swing_pct")
+
+
+def _shade(ax, phases: dict):
+    ds, sw = _phase_spans(phases)
+    for a, b in ds:
+        ax.axvspan(a, b, color="0.80", lw=0, zorder=0)
+    if sw:
+        ax.axvspan(sw[0], sw[1], color="0.93", lw=0, zorder=0)
+
+
+def _legend(ax):
+    """Curves (mean solid, SD dashed) and the phase shading."""
+    from matplotlib.patches import Patch
+
+    h, lab = ax.get_legend_handles_labels()
+    h += [Patch(color="0.80", label="double support"), Patch(color="0.93", label="swing")]
+    ax.legend(handles=h, fontsize=7, loc="best", framealpha=0.9)
+
+
+def _curve(ax, mean, sd, color, label):
+    pct = np.linspace(0.0, 100.0, len(mean))
+    ax.plot(pct, mean, color=color, lw=1.6, label=label)
+    if sd is not None and len(sd) and np.all(np.isfinite(sd)):
+        ax.plot(pct, mean + sd, color=color, lw=0.9, ls="--")
+        ax.plot(pct, mean - sd, color=color, lw=0.9, ls="--")
+
+
+def condition_text(res) -> str:
+    """One caption line: cycles, trials, speed, pack mass, phases."""
+    speeds = []
+    for r in res.trials:
+        v = r.trial.trunk.samples.vel_mps
+        t = r.trial.time_s
+        for c in r.cycles:
+            i = (t >= c.start_s) & (t <= c.end_s)
+            speeds.append(float(np.mean(np.hypot(v[i, 0], v[i, 2]))))
+    sp = (f"{np.mean(speeds):.2f} ± {np.std(speeds, ddof=1) if len(speeds) > 1 else 0.0:.2f} m/s" if speeds
+          else "n/a")
+    ph = res.phases or {}
+    st, ds = ph.get("stance_pct"), [s for s in (ph.get("double_support_pct") or []) if s]
+    phase = (f"stance 0-{st[1]:.0f} %, swing {st[1]:.0f}-100 %" if st else "no toe-off events") + \
+        ("; double support " + " and ".join(f"{a:.0f}-{b:.0f} %" for a, b in ds) if ds else "")
+    return (f"{res.n_cycles} {res.cycle_side} gait cycles from {len(res.trials)} trial(s); trunk CoM speed in the lab "
+            f"{sp} (0 on a treadmill); pack "
+            f"{res.pack.mass_kg:g} kg; {phase}")
+
+
+def _save(fig, path, fmt: str) -> None:
+    import matplotlib
+
+    with matplotlib.rc_context({"svg.fonttype": "none"}):  # SVG text stays text (searchable, editable)
+        fig.savefig(path, format=fmt, dpi=120)
+
+
+def paper_figures(res, out_dir, *, name: str = "fig") -> dict:
+    """Write DIR/<name>_displacement.{png,svg} and DIR/<name>_forces.{png,svg} for a ReplayResult."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .response import write_all_atomic
+
+    if not res.n_cycles:
+        raise PackmjError("no full gait cycle in the trials: the figures are over the gait cycle")
+    out = Path(out_dir)
+    cap = condition_text(res)
+    ph = res.phases or {}
+    figs = {}
+    # displacement: u (sim, meas) and the trunk CoM's vertical displacement
+    fig, (a, b) = plt.subplots(2, 1, figsize=(6.4, 6.4), sharex=True)
+    for ax in (a, b):
+        _shade(ax, ph)
+    _curve(a, res.mean_sim["u_m"] * 1e3, res.sd_sim["u_m"] * 1e3, RED, "simulated")
+    if "u_m" in res.mean_meas:
+        _curve(a, res.mean_meas["u_m"] * 1e3, res.sd_meas["u_m"] * 1e3, BLUE, "measured")
+    a.set_ylabel("u (mm)")
+    a.set_title("(a) pack displacement along the back", loc="left", fontsize=9)
+    _legend(a)
+    m, s = res.trunk_dy
+    _curve(b, m * 1e3, s * 1e3, BLUE, "measured")
+    b.set_ylabel("mm")
+    b.set_xlabel("gait cycle (%)")
+    b.set_title("(b) vertical trunk CoM displacement (measured)", loc="left", fontsize=9)
+    fig.suptitle(cap, fontsize=8, wrap=True)
+    fig.tight_layout(rect=(0, 0, 1, 0.95))
+    figs["displacement"] = fig
+    # forces in the pack coordinate system
+    fig, axs = plt.subplots(3, 1, figsize=(6.4, 8.4), sharex=True)
+    for ax, (ch, title) in zip(axs, (("Fp_y_N", "(a) longitudinal pack force F_py"),
+                                     ("Fp_x_N", "(b) normal pack force F_px"), ("Fp_z_N", "(c) lateral pack force F_pz"))):
+        _shade(ax, ph)
+        _curve(ax, res.mean_sim[ch], res.sd_sim[ch], RED, "simulated")
+        if ch in res.mean_meas:
+            _curve(ax, res.mean_meas[ch], res.sd_meas[ch], BLUE, "measured")
+        ax.set_ylabel("N")
+        ax.set_title(title, loc="left", fontsize=9)
+    _legend(axs[0])
+    axs[-1].set_xlabel("gait cycle (%)")
+    fig.suptitle(cap, fontsize=8, wrap=True)
+    fig.tight_layout(rect=(0, 0, 1, 0.96))
+    figs["forces"] = fig
+    writers, paths = {}, {}
+    for key, f in figs.items():
+        for ext in ("png", "svg"):
+            p = out / f"{name}_{key}.{ext}"
+            writers[p] = (lambda f, ext: lambda tmp: _save(f, tmp, ext))(f, ext)
+            paths[f"{key}_{ext}"] = p
+    try:
+        write_all_atomic(writers)
+    finally:
+        for f in figs.values():
+            plt.close(f)
+    return paths
