@@ -814,12 +814,11 @@ def engine_check(trials_loaded, dtrials: list[DTrial], pack: Pack, fit: Fit, sta
 
     out = {ch: 0.0 for ch in ("u_m", "Fp_y_N")}
     p = fit.model.pack(fit.x) if fit.model.n else pack
-    for tl, dt, pr in zip(trials_loaded, dtrials, fit.preds_full):
-        from .replay import _initial_state
-        from .measured import measure_pack as _mp
+    from .replay import initial_state
 
-        meas = _mp(p, tl.trunk, tl.pack_markers_m(), tl.pack_labels, where=str(tl.path))
-        x0, _ = _initial_state(p, tl, meas)
+    for tl, dt, pr in zip(trials_loaded, dtrials, fit.preds_full):
+        meas = measure_pack(p, tl.trunk, tl.pack_markers_m(), tl.pack_labels, where=str(tl.path))
+        x0, _ = initial_state(p, tl, meas)
         r = MujocoEngine(p, tl.trunk).run(*x0)
         acc = r.Fp_N[:, 1] / p.resolved().mass_kg * stated_mass
         out["u_m"] = max(out["u_m"], float(np.max(np.abs(r.u_m - pr["u_m"][0]))))

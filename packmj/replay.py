@@ -90,7 +90,7 @@ class ReplayResult:
         return bool(self.mean_meas)
 
 
-def _initial_state(pack: Pack, trial: Trial, meas: MeasuredPack | None) -> tuple[tuple, str]:
+def initial_state(pack: Pack, trial: Trial, meas: MeasuredPack | None) -> tuple[tuple, str]:
     """Engine state at the first sample: measured (the pack's slide, and its lateral position for
     lateral_slide; the tissue at its static deflection) or static."""
     from .analytic import gravity_pack, static_state
@@ -158,7 +158,7 @@ def replay_trial(trial: Trial, pack: Pack, *, engine: str = "mujoco", cycle_side
     where = str(trial.path)
     meas = measure_pack(pack, trial.trunk, trial.pack_markers_m(), trial.pack_labels, where=where) \
         if trial.has_pack_markers else None
-    x0, how = _initial_state(pack, trial, meas)
+    x0, how = initial_state(pack, trial, meas)
     sim = make_engine(pack, trial.trunk, engine).run(*x0)
     sim.info["initial_state"] = how
     cycles, rejected = cyc.find_cycles(trial.events, side=cycle_side, t_start_s=trial.time_s[0] - 1e-6,
