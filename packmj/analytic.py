@@ -110,6 +110,39 @@ def pack_acceleration_rel(a_t, w, al, r, v_rel, a_rel) -> np.ndarray:
     return a_t + np.cross(al, r) + np.cross(w, np.cross(w, r)) + 2.0 * np.cross(w, v_rel) + a_rel
 
 
+def rot_x(phi) -> np.ndarray:
+    """Rotations about x by phi, (...,) -> (..., 3, 3): the pack axes of a pack rolled by phi, in trunk axes."""
+    phi = np.asarray(phi, dtype=float)
+    c, s = np.cos(phi), np.sin(phi)
+    R = np.zeros(phi.shape + (3, 3))
+    R[..., 0, 0], R[..., 1, 1], R[..., 1, 2], R[..., 2, 1], R[..., 2, 2] = 1.0, c, -s, s, c
+    return R
+
+
+def roll_swing(h_m, phi, phi_dot=0.0, phi_ddot=0.0) -> tuple:
+    """The pack CoM's offset along y_t and z_t when the pack rolls by phi about a pivot h above it, with its first and
+    second time derivatives: (dy, dy', dy'', dz, dz', dz'') = (h (1 - cos phi), ..., -h sin phi, ...)."""
+    c, s = np.cos(phi), np.sin(phi)
+    return (h_m * (1 - c), h_m * s * phi_dot, h_m * (s * phi_ddot + c * phi_dot ** 2),
+            -h_m * s, -h_m * c * phi_dot, -h_m * (c * phi_ddot - s * phi_dot ** 2))
+
+
+def pack_com_in_trunk(pack: Pack, resp: PackResponse) -> tuple[np.ndarray, np.ndarray]:
+    """From a response: the pack CoM relative to the trunk CoM, trunk axes (N,3), and the pack-to-trunk axes
+    rotation (N,3,3) (the identity unless the pack rolls). u_m is already the CoM's whole slide along y_t."""
+    n = len(resp.u_m)
+    r = np.tile(pack.d_m, (n, 1))
+    r[:, 1] += resp.u_m
+    R_pt = np.tile(np.eye(3), (n, 1, 1))
+    if "z_lateral_m" in resp.extra:
+        r[:, 2] += resp.extra["z_lateral_m"]
+    if "phi_roll_rad" in resp.extra:
+        ph = resp.extra["phi_roll_rad"]
+        r[:, 2] += roll_swing(pack.effect("pack_roll")["pivot_above_com_m"], ph)[3]
+        R_pt = rot_x(ph)
+    return r, R_pt
+
+
 def pack_outputs_effects(pack: Pack, ks: TrunkState, X, A, Fs, *, g_mps2: float = G_MPS2, info=None) -> PackResponse:
     """Forces and moments of a pack with effects (packmj.chain "With effects") from its state at the samples.
 
@@ -124,25 +157,19 @@ def pack_outputs_effects(pack: Pack, ks: TrunkState, X, A, Fs, *, g_mps2: float 
     udd, wdd, zdd, phdd = A.T
     roll = pack.effect("pack_roll")
     hp = roll["pivot_above_com_m"] if roll is not None else 0.0
-    cp, sp = np.cos(ph), np.sin(ph)
     s_, sd, sdd = u + w, ud + wd, udd + wdd
     zero = np.zeros_like(u)
     n = len(u)
-    ry = s_ + hp * (1 - cp)
-    ryd = sd + hp * sp * phd
-    rydd = sdd + hp * (sp * phdd + cp * phd ** 2)
-    rz = z - hp * sp
-    rzd = zd - hp * cp * phd
-    rzdd = zdd - hp * (cp * phdd - sp * phd ** 2)
+    dy, dyd, dydd, dz, dzd, dzdd = roll_swing(hp, ph, phd, phdd)
+    ry, ryd, rydd = s_ + dy, sd + dyd, sdd + dydd
+    rz, rzd, rzdd = z + dz, zd + dzd, zdd + dzdd
     r = np.tile(pack.d_m, (n, 1)) + np.column_stack([zero, ry, rz])
     w_, al = ks.omega_radps, ks.alpha_radps2
     a_p = pack_acceleration_rel(ks.acc_trunk_mps2, w_, al, r, np.column_stack([zero, ryd, rzd]),
                                 np.column_stack([zero, rydd, rzdd]))
     m = pack.mass_kg
     F_t = m * (a_p - gravity_pack(ks.R_trunk_to_world, g_mps2))  # trunk axes
-    # pack axes = Rx(phi)^T trunk axes
-    R = np.zeros((n, 3, 3))
-    R[:, 0, 0], R[:, 1, 1], R[:, 1, 2], R[:, 2, 1], R[:, 2, 2] = 1.0, cp, -sp, sp, cp
+    R = rot_x(ph)  # pack axes -> trunk axes
     RT = np.transpose(R, (0, 2, 1))
     ex = np.array([1.0, 0.0, 0.0])
     wp = np.einsum("nij,nj->ni", RT, w_ + phd[:, None] * ex)

@@ -343,8 +343,9 @@ def _accel_fx(theta, m, geom, kin, kinN, e, flags, x):
         rhs[:, i] += -(e[:, EFX.index("kz")] * z + e[:, EFX.index("cz")] * zd)
         i += 1
     if rol:
-        R = np.zeros((B, 3, 3))
-        R[:, 0, 0], R[:, 1, 1], R[:, 1, 2], R[:, 2, 1], R[:, 2, 2] = 1.0, cp, -sp, sp, cp
+        from .analytic import rot_x
+
+        R = rot_x(ph)
         Jt = R @ J @ np.transpose(R, (0, 2, 1))
         wv, al = k[3:6].T, k[6:9].T
         ex = np.array([1.0, 0.0, 0.0])

@@ -42,7 +42,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from . import cycles as cyc
-from .analytic import gravity_pack, substeps
+from .analytic import gravity_pack, roll_swing, substeps
 from .chain import EffectRun, efx_of, integrate_effects
 from .discrepancy import MIN_CYCLES, compare_cycles
 from .effects import CATALOGUE, make_effect
@@ -277,10 +277,9 @@ def predict(dt: DTrial, packs: list[Pack], stated_mass_kg: float) -> dict:
     S, Sd, Sdd = run.s_m[:, sl], (run.u_dot_mps + run.w_dot_mps)[:, sl], (run.u_ddot_mps2 + run.w_ddot_mps2)[:, sl]
     Z, Zd, Zdd = run.z_m[:, sl], run.z_dot_mps[:, sl], run.z_ddot_mps2[:, sl]
     Ph, Phd, Phdd = run.phi_rad[:, sl], run.phi_dot_radps[:, sl], run.phi_ddot_radps2[:, sl]
-    hp = hps[:, None]
+    dy, dyd, dydd, dz, dzd, dzdd = roll_swing(hps[:, None], Ph, Phd, Phdd)
+    ry, ryd, rydd, rz, rzd, rzdd = S + dy, Sd + dyd, Sdd + dydd, Z + dz, Zd + dzd, Zdd + dzdd
     c, sn = np.cos(Ph), np.sin(Ph)
-    ry, ryd, rydd = S + hp * (1 - c), Sd + hp * sn * Phd, Sdd + hp * (sn * Phdd + c * Phd ** 2)
-    rz, rzd, rzdd = Z - hp * sn, Zd - hp * c * Phd, Zdd - hp * (c * Phdd - sn * Phd ** 2)
     a_t, w, al, g = (k[None] for k in dt.kin)
     zero = np.zeros_like(ry)
     r = dt.d_m + np.stack([zero, ry, rz], axis=-1)

@@ -378,11 +378,11 @@ class MujocoEngine:
             extra["z_lateral_m"] = rec[:, 2 * k].copy()
             k += 1
         if self.roll:  # the pack CoM's slide along y_t, and F_py along y_t for the split (pack axes roll)
-            ph, phd, phdd = rec[:, 2 * k], rec[:, 2 * k + 1], qacc_f[:, k]
-            hp = self.efx[12]
-            ry = ry + hp * (1 - np.cos(ph))
-            ryd = ryd + hp * np.sin(ph) * phd
-            rydd = rydd + hp * (np.sin(ph) * phdd + np.cos(ph) * phd ** 2)
+            from .analytic import roll_swing
+
+            ph = rec[:, 2 * k]
+            dy, dyd, dydd = roll_swing(self.efx[12], ph, rec[:, 2 * k + 1], qacc_f[:, k])[:3]
+            ry, ryd, rydd = ry + dy, ryd + dyd, rydd + dydd
             extra["phi_roll_rad"] = ph.copy()
             F_y_trunk = -Fpack[:, 1]
             extra["Fp_y_effects_N"] = (F_y_trunk - out["Fp_y_elastic_N"] - out["Fp_y_damping_N"]

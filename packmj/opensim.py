@@ -51,16 +51,9 @@ def pack_load(tr, pack, resp) -> dict:
     torque of the pack on the trunk in the ground frame (module docstring), each (N,3)."""
     ks = tr.trunk.samples
     R_t = ks.R_trunk_to_world                                   # trunk -> paper (global) frame
-    p = pack.resolved()
-    r = np.tile(p.d_m, (len(resp.u_m), 1))                        # pack CoM rel. trunk CoM, trunk axes
-    r[:, 1] += resp.u_m
-    R_pt = np.tile(np.eye(3), (len(resp.u_m), 1, 1))              # pack axes -> trunk axes
-    if "z_lateral_m" in resp.extra:
-        r[:, 2] += resp.extra["z_lateral_m"]
-    if "phi_roll_rad" in resp.extra:
-        ph = resp.extra["phi_roll_rad"]
-        r[:, 2] -= p.effect("pack_roll")["pivot_above_com_m"] * np.sin(ph)
-        R_pt = Rotation.from_rotvec(np.column_stack([ph, 0 * ph, 0 * ph])).as_matrix()
+    from .analytic import pack_com_in_trunk
+
+    r, R_pt = pack_com_in_trunk(pack.resolved(), resp)            # trunk axes; pack axes -> trunk axes
     R_pw = np.einsum("nij,njk->nik", R_t, R_pt)                  # pack axes -> paper frame
     F = -np.einsum("nij,nj->ni", R_pw, resp.Fp_N)
     T = -np.einsum("nij,nj->ni", R_pw, resp.Mp_Nm)

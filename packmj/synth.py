@@ -68,24 +68,15 @@ class CoreTruth:
     engine: str = "mujoco"
 
     def run(self, trunk: TrunkMotion, x0=None) -> TruthRun:
-        from .analytic import gravity_pack, static_state
+        from .analytic import gravity_pack, pack_com_in_trunk, static_state
 
         s = trunk.samples
         if x0 is None:
             x0 = static_state(self.pack, gravity_pack(s.R_trunk_to_world[:1])[0])
         resp = make_engine(self.pack, trunk, self.engine).run(*x0)
-        r = self.pack.d_m[None, :] + resp.u_m[:, None] * np.array([0.0, 1.0, 0.0])
-        R = s.R_trunk_to_world
-        if "z_lateral_m" in resp.extra:
-            r[:, 2] += resp.extra["z_lateral_m"]
-        if "phi_roll_rad" in resp.extra:  # the CoM swings about the pivot; the pack frame rolls about x_t
-            ph = resp.extra["phi_roll_rad"]
-            r[:, 2] -= self.pack.effect("pack_roll")["pivot_above_com_m"] * np.sin(ph)
-            Rx = np.zeros((len(ph), 3, 3))
-            Rx[:, 0, 0], Rx[:, 1, 1], Rx[:, 1, 2], Rx[:, 2, 1], Rx[:, 2, 2] = 1, np.cos(ph), -np.sin(ph), np.sin(ph), np.cos(ph)
-            R = R @ Rx
+        r, R_pt = pack_com_in_trunk(self.pack, resp)  # with effects: lateral slide, the roll's swing and frame
         pos = s.pos_m + np.einsum("nij,nj->ni", s.R_trunk_to_world, r)
-        return TruthRun(response=resp, pack_pos_m=pos, R_pack_to_world=R)
+        return TruthRun(response=resp, pack_pos_m=pos, R_pack_to_world=s.R_trunk_to_world @ R_pt)
 
 
 def box_corners_m(box_m=DEFAULT_PACK_BOX_M) -> tuple[tuple[str, tuple[float, float, float]], ...]:
