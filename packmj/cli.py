@@ -117,7 +117,10 @@ def cmd_replay(args) -> int:
         from dataclasses import replace
 
         mm = replace(mm, cycle_side=args.cycle_side)
-    res = replay(args.trials, pack, mm, grf=args.grf, engine=args.engine, sim_mode=args.sim)
+    from .progress import Progress
+
+    with Progress(len(args.trials), "replay", quiet=args.quiet) as prog:
+        res = replay(args.trials, pack, mm, grf=args.grf, engine=args.engine, sim_mode=args.sim, progress=prog)
     with _NewDir(out):
         paths = write_replay(res, out)
         if args.opensim:
@@ -143,8 +146,10 @@ def cmd_discover(args) -> int:
     mm = load_marker_map(args.markers)
     if not 1 <= args.max_effects <= 6:
         raise PackmjError(f"--max-effects {args.max_effects}: expected 1-6")
-    prog = None if args.quiet else (lambda s: print(f"packmj discover: {s}", file=sys.stderr))
-    d, _ = discover_files(args.trials, pack, mm, grf=args.grf, max_effects=args.max_effects, progress=prog)
+    from .progress import Progress
+
+    with Progress(None, "discover", quiet=args.quiet) as prog:
+        d, _ = discover_files(args.trials, pack, mm, grf=args.grf, max_effects=args.max_effects, progress=prog)
     with _NewDir(out):
         paths = write_discovery(d, out, inputs=list(args.trials) + [args.pack] + ([args.markers] if args.markers else []))
     js = d.to_json()
@@ -314,8 +319,15 @@ def cmd_identify_gait(args) -> int:
     grf_of = pair_grf(args.trials, args.grf)
     if len({Path(t).resolve() for t in args.trials}) != len(args.trials):
         raise PackmjError("a trial is given twice; each trial counts once")
-    series = [gait_series(load_trial(t, mm, pack=pack, grf=grf_of.get(Path(t))), pack) for t in args.trials]
-    fit = identify_gait(series, pack, fix=fix, rig=rig, select=not args.no_select)
+    from .progress import Progress
+
+    with Progress(len(args.trials) + 1, "identify gait", quiet=args.quiet) as prog:
+        series = []
+        for t in args.trials:
+            series.append(gait_series(load_trial(t, mm, pack=pack, grf=grf_of.get(Path(t))), pack))
+            prog(f"{Path(t).name} loaded")
+        fit = identify_gait(series, pack, fix=fix, rig=rig, select=not args.no_select)
+        prog("fitted")
     paths = write_fit(fit, args.out, inputs=list(args.trials) + [args.pack] + ([args.with_rig] if args.with_rig else [])
                       + ([args.markers] if args.markers else []))
     print(report_text(fit))
@@ -386,6 +398,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "load on the trunk as OpenSim ExternalLoads (ground frame, Y up)")
     r.add_argument("--opensim-body", default="torso", metavar="BODY", help="OpenSim body the load is applied to "
                    "(default torso)")
+    r.add_argument("--quiet", action="store_true", help="no progress bar (it is drawn only on a terminal)")
     r.add_argument("--figures", action="store_true", help="also write DIR/fig_displacement.{png,svg} and "
                    "DIR/fig_forces.{png,svg} in the layout of the paper's Figs. 6-11")
     r.set_defaults(func=cmd_replay)
@@ -402,7 +415,7 @@ def build_parser() -> argparse.ArgumentParser:
     dc.add_argument("--out", required=True, metavar="DIR")
     dc.add_argument("--grf", action="append", metavar="GRF.mot", help="OpenSim GRF .mot for a TRC trial (repeat)")
     dc.add_argument("--max-effects", type=int, default=3, help="most effects added, one per round (default 3)")
-    dc.add_argument("--quiet", action="store_true", help="no progress lines")
+    dc.add_argument("--quiet", action="store_true", help="no progress bar (it is drawn only on a terminal)")
     dc.set_defaults(func=cmd_discover)
 
     y = sub.add_parser("synth", help="virtual lab: make a measured trial from trunk motion and a truth pack",
@@ -473,6 +486,7 @@ def build_parser() -> argparse.ArgumentParser:
     ig.add_argument("--fix", metavar="a3,b3,...", help="parameters held at the pack file's values")
     ig.add_argument("--no-select", action="store_true", help="fit every parameter not in --fix (no forward "
                     "selection of the determined ones)")
+    ig.add_argument("--quiet", action="store_true", help="no progress bar (it is drawn only on a terminal)")
     ig.set_defaults(func=cmd_identify_gait)
 
     d = sub.add_parser("demo", help="simulate the default pack on the default walking gait",

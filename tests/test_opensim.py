@@ -47,7 +47,7 @@ def test_cli_replay_writes_external_loads(tmp_path, case):
         mm = ROOT / "examples" / "markers_plugin_gait.toml"
     out = tmp_path / "rep"
     pack = ROOT / "models" / "default_pack.toml"
-    assert main(["replay", str(trial), "--pack", str(pack), "--markers", str(mm), "--out", str(out), "--opensim",
+    assert main(["replay", str(trial), "--pack", str(pack), "--markers", str(mm), "--out", str(out), "--opensim", "--quiet",
                  *extra]) == 0
     mot, xml = out / f"{trial.stem}_pack_loads.mot", out / f"{trial.stem}_pack_loads.xml"
     name, header, names, rows = parse_storage(mot)

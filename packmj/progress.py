@@ -1,0 +1,48 @@
+"""Progress of long work on a terminal: one status line on stderr, rewritten in place; silent elsewhere.
+
+``Progress(total, what)`` is a callable taking a message (one step done). It draws a bar only when stderr is a
+terminal (not in CI, pipes or files) and not ``quiet``; the line is cleared when the work ends (``close`` or
+leaving the ``with`` block), so the command's own summary on stdout stays clean.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+
+class Progress:
+    def __init__(self, total: int | None, what: str, *, quiet: bool = False, stream=None):
+        self.stream = stream if stream is not None else sys.stderr
+        self.enabled = not quiet and bool(getattr(self.stream, "isatty", lambda: False)())
+        self.total, self.what, self.done, self.t0 = total, what, 0, time.monotonic()
+        self._width = 0
+
+    def __call__(self, message: str = "") -> None:
+        self.done += 1
+        if not self.enabled:
+            return
+        el = time.monotonic() - self.t0
+        if self.total:
+            k = min(self.done, self.total)
+            bar = "#" * int(20 * k / self.total)
+            head = f"{self.what} [{bar:<20}] {k}/{self.total}"
+        else:
+            head = f"{self.what} {self.done}"
+        line = f"{head} {el:5.1f} s  {message}"[:120]
+        self.stream.write("\r" + line.ljust(self._width))
+        self.stream.flush()
+        self._width = len(line)
+
+    def close(self) -> None:
+        if self.enabled and self._width:
+            self.stream.write("\r" + " " * self._width + "\r")
+            self.stream.flush()
+        self._width = 0
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
