@@ -47,6 +47,18 @@ class Tissue:
                               "expected k > 0, c >= 0, m > 0")
 
 
+def _chain_lib(native: bool | None):
+    """The compiled chain kernel (native None: if it builds; True: required; False: the numpy twin)."""
+    if native is False:
+        return None
+    from .native import load_chain
+
+    lib = load_chain()
+    if lib is None and native:
+        raise PackmjError("the compiled chain integrator is not available")
+    return lib
+
+
 def theta_of(susp) -> np.ndarray:
     """(9,) parameter vector of a Suspension."""
     return np.array([*susp.a, *susp.b, *susp.c], dtype=float)
@@ -131,13 +143,7 @@ def integrate(theta, mass_kg, A0, kw, dt_s, x0, *, tissue: Tissue | tuple | None
     if isinstance(tissue, Tissue):
         tissue = tuple(np.full(B, v) for v in (tissue.k_N_per_m, tissue.c_Ns_per_m, tissue.mass_kg))
     x0 = np.asarray(x0, dtype=float).reshape(B, -1)
-    lib = None
-    if native is not False:
-        from .native import load_chain
-
-        lib = load_chain()
-        if lib is None and native:
-            raise PackmjError("the compiled chain integrator is not available")
+    lib = _chain_lib(native)
     if lib is not None:
         return _integrate_native(lib, theta, m, A0, kw, h, x0, tissue, t0_s)
     u, v = x0[:, 0].copy(), x0[:, 1].copy()
@@ -393,13 +399,7 @@ def integrate_effects(theta, mass_kg, kin, dt_s, x0, efx, geom, *, flags: int, n
     X0 = np.ascontiguousarray(np.broadcast_to(np.asarray(x0, dtype=float), (B, 8)))
     E = np.ascontiguousarray(np.broadcast_to(np.asarray(efx, dtype=float), (B, len(EFX))))
     G = np.ascontiguousarray(np.asarray(geom, dtype=float).reshape(12))
-    lib = None
-    if native is not False:
-        from .native import load_chain
-
-        lib = load_chain()
-        if lib is None and native:
-            raise PackmjError("the compiled chain integrator is not available")
+    lib = _chain_lib(native)
     if lib is not None:
         import ctypes
 
