@@ -265,6 +265,14 @@ def substeps(sample_dt_s: float, dt_max_s: float) -> int:
     return max(1, int(math.ceil(sample_dt_s / dt_max_s * (1 - 1e-12))))
 
 
+def half_step_grid(trunk: TrunkMotion, dt_max_s: float) -> tuple[int, float, np.ndarray]:
+    """(steps per sample interval, step h, the RK4 half-step times 0, h/2, ..., since the first sample) for a
+    batched integration of the whole trunk motion at steps <= dt_max_s."""
+    n_sub = substeps(trunk.dt_s, dt_max_s)
+    h = trunk.dt_s / n_sub
+    return n_sub, h, 0.5 * h * np.arange(2 * (trunk.n - 1) * n_sub + 1)
+
+
 def check_step_count(n_intervals: int, n_sub: int, dt_max_s: float) -> int:
     """Total integration steps; refuse runs whose reference tables would not fit in memory."""
     nstep = n_intervals * n_sub

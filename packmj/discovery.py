@@ -42,7 +42,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from . import cycles as cyc
-from .analytic import gravity_pack, roll_swing, substeps
+from .analytic import gravity_pack, half_step_grid, roll_swing
 from .chain import EffectRun, efx_of, integrate_effects
 from .discrepancy import MIN_CYCLES, compare_cycles
 from .effects import CATALOGUE, make_effect
@@ -219,13 +219,11 @@ def prepare(trial, pack: Pack, *, cycle_side: str = "left") -> DTrial:
                           "pack, listed in the pack file's [pack.markers]); this trial can only be simulated")
     meas = measure_pack(pack, trial.trunk, trial.pack_markers_m(), trial.pack_labels, where=str(trial.path))
     tr = trial.trunk
-    n_sub = substeps(tr.dt_s, DT_MAX_S)
-    h = tr.dt_s / n_sub
-    nstep = (tr.n - 1) * n_sub
+    n_sub, h, tau_half = half_step_grid(tr, DT_MAX_S)
     from .chain import kinematic_rows
     from .kinematics import lowpass
 
-    K = kinematic_rows(tr.evaluate_since_start(0.5 * h * np.arange(2 * nstep + 1)))
+    K = kinematic_rows(tr.evaluate_since_start(tau_half))
     F = np.vstack([K, lowpass(K.T, 2.0 / h, NORMAL_CUTOFF_HZ, where=str(trial.path)).T])  # + the normal force's
     ks = tr.samples
     kin = (ks.acc_trunk_mps2, ks.omega_radps, ks.alpha_radps2, gravity_pack(ks.R_trunk_to_world))

@@ -667,7 +667,7 @@ class GaitSeries:
 
 def gait_series(trial, pack: Pack) -> GaitSeries:
     """Forcing (eq. 8, from the measured trunk) and measured u, F_py (eq. 11) of a trial with pack markers."""
-    from .analytic import forcing_terms, substeps
+    from .analytic import forcing_terms, half_step_grid
     from .cycles import find_cycles
     from .measured import measure_pack
 
@@ -676,10 +676,8 @@ def gait_series(trial, pack: Pack) -> GaitSeries:
                           "(the pack file's [pack.markers] in the trial)")
     meas = measure_pack(pack, trial.trunk, trial.pack_markers_m(), trial.pack_labels, where=str(trial.path))
     tr = trial.trunk
-    n_sub = substeps(tr.dt_s, GAIT_DT_MAX_S)
-    h = tr.dt_s / n_sub
-    nstep = (tr.n - 1) * n_sub
-    A0, kw = forcing_terms(pack, tr.evaluate_since_start(0.5 * h * np.arange(2 * nstep + 1)))
+    n_sub, h, tau_half = half_step_grid(tr, GAIT_DT_MAX_S)
+    A0, kw = forcing_terms(pack, tr.evaluate_since_start(tau_half))
     use = (tr.time_s - tr.time_s[0]) >= BURN_IN_S
     if use.sum() < 50:
         raise PackmjError(f"{trial.path}: {tr.time_s[-1] - tr.time_s[0]:.2f} s of data: too short for gait "

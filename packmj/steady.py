@@ -103,46 +103,40 @@ def monodromy(pack: Pack, trunk: TrunkMotion, resp: PackResponse) -> np.ndarray:
 
 
 def steady_state_shooting(engine, *, tol: float = STEADY_TOL, max_cycles: int = 30) -> SteadyState:
-    """Newton shooting on the cycle map with the monodromy Jacobian; see the module docstring."""
+    """Newton shooting on the cycle map with the monodromy Jacobian; see the module docstring. A pack with
+    effects uses a forward-difference Jacobian instead (one extra cycle per state component), from the static
+    state under the cycle's mean gravity and trunk acceleration."""
     pack, trunk = engine.pack, engine.trunk
-    if pack.effects:
-        return _shooting_fd(engine, tol=tol, max_cycles=max_cycles)
-    A0, _ = forcing_terms(pack, trunk.samples)
-    A0 = A0[:-1]  # one period: the last sample repeats the first
-    x = np.array([pack.static_sag_m(-float(np.mean(A0))), 0.0])  # static sag under the mean load
-    hist = []
-    best = None
-    for k in range(1, max_cycles + 1):
-        resp = engine.run(*x)
-        F = np.array(resp.final_state) - x
-        res = float(np.max(np.abs(F)))
-        hist.append(res)
-        if res < tol:
-            return _finish(resp, x, k, res, "shooting", hist)
-        if best is not None and res > best[0]:
-            x = best[1] + 0.5 * (x - best[1])  # Newton overshot: halve the step back towards the best point
-            continue
-        best = (res, x.copy())
-        J = monodromy(pack, trunk, resp) - np.eye(2)
-        x = x - np.linalg.solve(J, F)
-    raise PackmjError(f"steady state (shooting): no periodic solution after {max_cycles} cycles "
-                      f"(last residual {hist[-1]:.3g}, tolerance {tol:g}); is the suspension damped (b1 > 0)?")
-
-
-def _shooting_fd(engine, *, tol: float, max_cycles: int) -> SteadyState:
-    """Shooting for a pack with effects: Newton on the cycle map with a forward-difference Jacobian (one extra
-    cycle per state component), from the static state under the cycle's mean gravity and trunk acceleration."""
+    if not pack.effects:
+        A0, _ = forcing_terms(pack, trunk.samples)
+        A0 = A0[:-1]  # one period: the last sample repeats the first
+        x = np.array([pack.static_sag_m(-float(np.mean(A0))), 0.0])  # static sag under the mean load
+        return _newton(engine, x, lambda x, resp, F: (monodromy(pack, trunk, resp) - np.eye(2), 0),
+                       tol=tol, max_cycles=max_cycles, hint="is the suspension damped (b1 > 0)?")
     from .analytic import gravity_pack, static_state
 
-    pack, trunk = engine.pack, engine.trunk
     ks = trunk.samples
     g_eff = np.mean(gravity_pack(ks.R_trunk_to_world)[:-1] - ks.acc_trunk_mps2[:-1], axis=0)
     x = np.array(static_state(pack, g_eff))
     n = len(x)
-    max_cycles = max(max_cycles, 8 * (n + 1))
     scale = np.where(np.arange(n) % 2 == 0, 1e-6, 1e-5)  # m for positions, m/s for velocities
-    hist, cycles = [], 0
-    best = None
+
+    def fd_jacobian(x, resp, F):
+        J = np.empty((n, n))
+        for i in range(n):
+            dx = np.zeros(n)
+            dx[i] = scale[i]
+            J[:, i] = (np.array(engine.run(*(x + dx)).final_state) - (x + dx) - F) / scale[i]
+        return J, n
+
+    return _newton(engine, x, fd_jacobian, tol=tol, max_cycles=max(max_cycles, 8 * (n + 1)),
+                   hint="is every effect damped?")
+
+
+def _newton(engine, x, jacobian, *, tol: float, max_cycles: int, hint: str) -> SteadyState:
+    """Newton on P(x) - x = 0 from x; jacobian(x, resp, F) -> (dF/dx, engine cycles it cost). A step that
+    raises the residual is halved back towards the best point. Counts every engine cycle against max_cycles."""
+    hist, cycles, best = [], 0, None
     while cycles < max_cycles:
         resp = engine.run(*x)
         cycles += 1
@@ -152,15 +146,11 @@ def _shooting_fd(engine, *, tol: float, max_cycles: int) -> SteadyState:
         if res < tol:
             return _finish(resp, x, cycles, res, "shooting", hist)
         if best is not None and res > best[0]:
-            x = best[1] + 0.5 * (x - best[1])
+            x = best[1] + 0.5 * (x - best[1])  # Newton overshot: halve the step back towards the best point
             continue
         best = (res, x.copy())
-        J = np.empty((n, n))
-        for i in range(n):
-            dx = np.zeros(n)
-            dx[i] = scale[i]
-            J[:, i] = (np.array(engine.run(*(x + dx)).final_state) - (x + dx) - F) / scale[i]
-            cycles += 1
+        J, cost = jacobian(x, resp, F)
+        cycles += cost
         x = x - np.linalg.solve(J, F)
-    raise PackmjError(f"steady state (shooting): no periodic solution after {max_cycles} cycles "
-                      f"(last residual {hist[-1]:.3g}, tolerance {tol:g}); is every effect damped?")
+    raise PackmjError(f"steady state (shooting): no periodic solution after {cycles} cycles "
+                      f"(last residual {hist[-1]:.3g}, tolerance {tol:g}); {hint}")

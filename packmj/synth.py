@@ -302,13 +302,11 @@ class TissueTruth:
     dt_max_s: float = 1e-3
 
     def run(self, trunk: TrunkMotion, x0=None) -> TruthRun:
-        from .analytic import forcing_terms, gravity_pack, pack_acceleration, substeps
+        from .analytic import forcing_terms, gravity_pack, half_step_grid, pack_acceleration
         from .chain import integrate, theta_of
 
-        n_sub = substeps(trunk.dt_s, self.dt_max_s)
-        h = trunk.dt_s / n_sub
-        nstep = (trunk.n - 1) * n_sub
-        A0, kw = forcing_terms(self.pack, trunk.evaluate_since_start(0.5 * h * np.arange(2 * nstep + 1)))
+        n_sub, h, tau_half = half_step_grid(trunk, self.dt_max_s)
+        A0, kw = forcing_terms(self.pack, trunk.evaluate_since_start(tau_half))
         m = self.pack.mass_kg
         s = trunk.samples
         if x0 is None:
