@@ -100,29 +100,81 @@ class _NewDir:
         return False
 
 
-def cmd_replay(args) -> int:
+def _rrd_path(path: str) -> Path:
+    p = _output_path(path)
+    if p.suffix.lower() != ".rrd":
+        raise PackmjError(f"--rrd {p}: expected a rerun recording file name ending in .rrd")
+    return p
+
+
+def _replay_inputs(args):
+    """The pack, the marker map (with --cutoff / --cycle-side applied) of a replay-like command."""
+    from dataclasses import replace
+
     from .markermap import load_marker_map
     from .pack import load_pack
+
+    pack = load_pack(args.pack)
+    mm = load_marker_map(args.markers)
+    if getattr(args, "cutoff", None) is not None:
+        _finite("--cutoff", args.cutoff, 0.0, 1e4, "a cut-off frequency >= 0 Hz (0: no filter)")
+        mm = replace(mm, cutoff_hz=args.cutoff)
+    if getattr(args, "cycle_side", None):
+        mm = replace(mm, cycle_side=args.cycle_side)
+    return pack, mm
+
+
+def cmd_view(args) -> int:
+    import subprocess
+    import tempfile
+
+    from .recording import display_available, read_summary, viewer_command, write_recording
+
+    given = [Path(t) for t in args.inputs]
+    rrds = [p for p in given if p.suffix.lower() == ".rrd"]
+    if rrds and len(given) > 1:
+        raise PackmjError(f"{rrds[0]}: give one recording FILE.rrd alone, or trials (C3D/TRC) to replay")
+    if not rrds and args.pack is None:
+        raise PackmjError(f"{given[0]}: viewing a trial replays it: --pack PACK.toml is required")
+    if args.viewer is None and not args.web and not display_available():
+        raise PackmjError("no display for the rerun viewer (DISPLAY / WAYLAND_DISPLAY unset): use --web (rerun's "
+                          "web viewer on localhost), or write the recording with `packmj replay ... --rrd FILE.rrd` "
+                          "and open it where there is a screen (`rerun FILE.rrd`)")
+    if rrds:
+        rows = read_summary(rrds[0])
+        print(f"packmj view: {rrds[0]} ({len(rows)} entities)")
+        return subprocess.call(viewer_command(rrds[0], web=args.web, program=args.viewer))
+    keep = _rrd_path(args.rrd) if args.rrd else None
+    from .progress import Progress
+    from .replay import replay, summary_text
+
+    pack, mm = _replay_inputs(args)
+    with Progress(len(given), "replay", quiet=args.quiet) as prog:
+        res = replay(given, pack, mm, grf=args.grf, engine=args.engine, progress=prog)
+    print(summary_text(res))
+    with tempfile.TemporaryDirectory(prefix="packmj_view_") as tmp:
+        path = keep or Path(tmp) / f"{Path(given[0]).stem}.rrd"
+        write_recording(res, path)
+        print(f"wrote {path}" if keep else f"recording in {path} (removed when the viewer closes; --rrd keeps it)")
+        return subprocess.call(viewer_command(path, web=args.web, program=args.viewer))
+
+
+def cmd_replay(args) -> int:
     from .replay import replay, summary_text, write_replay
 
     out = _output_dir(args.out)
-    pack = load_pack(args.pack)
-    mm = load_marker_map(args.markers)
-    if args.cutoff is not None:
-        from dataclasses import replace
-
-        _finite("--cutoff", args.cutoff, 0.0, 1e4, "a cut-off frequency >= 0 Hz (0: no filter)")
-        mm = replace(mm, cutoff_hz=args.cutoff)
-    if args.cycle_side:
-        from dataclasses import replace
-
-        mm = replace(mm, cycle_side=args.cycle_side)
+    pack, mm = _replay_inputs(args)
+    rrd = _rrd_path(args.rrd) if args.rrd else None
     from .progress import Progress
 
     with Progress(len(args.trials), "replay", quiet=args.quiet) as prog:
         res = replay(args.trials, pack, mm, grf=args.grf, engine=args.engine, sim_mode=args.sim, progress=prog)
     with _NewDir(out):
         paths = write_replay(res, out)
+        if rrd is not None:
+            from .recording import write_recording
+
+            paths["recording"] = write_recording(res, rrd)
         if args.opensim:
             from .opensim import write_external_loads
 
@@ -401,7 +453,25 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--quiet", action="store_true", help="no progress bar (it is drawn only on a terminal)")
     r.add_argument("--figures", action="store_true", help="also write DIR/fig_displacement.{png,svg} and "
                    "DIR/fig_forces.{png,svg} in the layout of the paper's Figs. 6-11")
+    r.add_argument("--rrd", metavar="FILE.rrd", help="also write a rerun recording: trunk and pack boxes, markers "
+                   "(measured and model), force arrows, time series and gait-cycle curves (open with packmj view)")
     r.set_defaults(func=cmd_replay)
+
+    v = sub.add_parser("view", help="open a rerun recording, or replay trials and open theirs",
+                       description="packmj view FILE.rrd opens a recording written by replay --rrd; packmj view "
+                       "TRIAL... --pack PACK.toml replays the trials (as replay) and opens their recording (kept "
+                       "with --rrd). Opens rerun's viewer (rerun-sdk), or its web viewer on localhost with --web.")
+    v.add_argument("inputs", nargs="+", metavar="FILE.rrd|TRIAL")
+    v.add_argument("--pack", metavar="PACK.toml", help="pack file (required for trials)")
+    v.add_argument("--markers", metavar="MAP.toml", help="marker map (default: fallback labels, lab axes detected)")
+    v.add_argument("--grf", action="append", metavar="GRF.mot", help="OpenSim GRF .mot for a TRC trial (repeat)")
+    v.add_argument("--engine", choices=("mujoco", "analytic"), default="mujoco")
+    v.add_argument("--rrd", metavar="FILE.rrd", help="keep the recording of the trials in this file")
+    v.add_argument("--web", action="store_true", help="serve rerun's web viewer on localhost instead of a window")
+    v.add_argument("--viewer", metavar="PROGRAM", help="program to open the recording with (default: rerun-sdk's "
+                   "viewer); it is given the .rrd path as its last argument")
+    v.add_argument("--quiet", action="store_true", help="no progress bar (it is drawn only on a terminal)")
+    v.set_defaults(func=cmd_view)
 
     dc = sub.add_parser("discover", help="find the effect missing from the model, add it, show the gap shrink",
                         description="Reads mocap trials with pack markers, a pack file and an optional marker map; "

@@ -13,6 +13,7 @@ from __future__ import annotations
 import ctypes
 import threading
 from contextlib import contextmanager
+from dataclasses import dataclass
 from importlib.resources import files
 
 import mujoco
@@ -101,6 +102,31 @@ def build_model(pack: Pack, *, timestep_s: float = DT_MAX_S, g_mps2: float = G_M
     body.explicitinertial = True
     spec.joint("pack_slide").armature = pack.suspension.c[0]
     return spec.compile()
+
+
+@dataclass(frozen=True)
+class VisualBox:
+    """A box geom of the model: its body, centre and orientation in that body's frame, half sizes, colour."""
+
+    name: str
+    body: str
+    pos_m: tuple[float, float, float]
+    quat_wxyz: tuple[float, float, float, float]
+    half_size_m: tuple[float, float, float]
+    rgba: tuple[float, float, float, float]
+
+
+def visual_boxes(pack: Pack) -> dict[str, VisualBox]:
+    """The model's box geoms (``trunk_box``, ``pack_box``) from the compiled MJCF, by geom name."""
+    m = build_model(pack)
+    out = {}
+    for i in range(m.ngeom):
+        if m.geom_type[i] != mujoco.mjtGeom.mjGEOM_BOX:
+            continue
+        g = m.geom(i)
+        out[g.name] = VisualBox(g.name, m.body(m.geom_bodyid[i]).name, tuple(map(float, g.pos)),
+                                tuple(map(float, g.quat)), tuple(map(float, g.size)), tuple(map(float, g.rgba)))
+    return out
 
 
 class MujocoEngine:

@@ -1,0 +1,184 @@
+"""rerun recording (``replay --rrd``, ``packmj view``): written, then read back with rerun's own reader
+(rerun.chunk.RrdReader): entity paths, sample counts, and values against the replay's own outputs; the one
+quaternion conversion against scipy; bad input refused with one line and nothing written."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy.spatial.transform import Rotation
+
+import packmj as pm
+from packmj.cli import main
+from packmj.recording import quat_xyzw, quat_wxyz_of_matrix, read_summary
+from packmj.replay import CHANNELS, N_POINTS
+from packmj.synth import CoreTruth, SynthOptions, gait_source, synthesize, write_synth
+
+ROOT = Path(__file__).resolve().parents[1]
+W1 = ROOT.parent / "shared" / "data" / "gait" / "opensim_gait2354_subject01_walk1"
+
+
+def chunks_of(path) -> dict:
+    """{entity path: pyarrow table of its temporal rows}, read with rerun's reader."""
+    import pyarrow as pa
+    from rerun.chunk import RrdReader
+
+    out = {}
+    for c in RrdReader(path).stream().to_chunks():
+        if not c.is_static:
+            out.setdefault(c.entity_path, []).append(c.to_record_batch())
+    return {k: pa.Table.from_batches(v) if len(v) == 1 else pa.concat_tables([pa.Table.from_batches([b]) for b in v])
+            for k, v in out.items()}
+
+
+def column(table, name) -> np.ndarray:
+    """A list-of-fixed-size-list column as (rows, instances, n) or a list-of-double column as (rows, instances)."""
+    return np.array(table.column(name).to_pylist(), dtype=float)
+
+
+@pytest.fixture(scope="module")
+def lab(tmp_path_factory):
+    """A virtual-lab C3D trial with pack markers (6 strides, 0.5 mm noise), replayed by the CLI with --rrd."""
+    d = tmp_path_factory.mktemp("lab")
+    trunk, events, start = gait_source(n_cycles=6)
+    st = synthesize(trunk, events, CoreTruth(pm.default_pack()), SynthOptions(noise_m=0.5e-3, gaps=0, seed=3),
+                    record_from_s=start)
+    paths = write_synth(st, d, name="walk")
+    out, rrd = d / "replay", d / "walk.rrd"
+    assert main(["replay", str(paths["c3d"]), "--pack", str(paths["pack"]), "--markers", str(paths["markers"]),
+                 "--out", str(out), "--rrd", str(rrd), "--quiet"]) == 0
+    return paths, out, rrd
+
+
+def test_quaternion_order_is_converted_once_and_right():
+    R = Rotation.random(50, random_state=1)
+    wxyz = R.as_quat(scalar_first=True)
+    assert np.allclose(quat_xyzw(wxyz), R.as_quat())                      # scipy's default is scalar-last
+    assert np.allclose(np.abs(np.sum(quat_wxyz_of_matrix(R.as_matrix()) * wxyz, axis=1)), 1.0)
+    assert np.allclose(quat_xyzw([1.0, 0, 0, 0]), [0, 0, 0, 1.0])
+
+
+def test_recording_entities_and_sample_counts(lab):
+    paths, out, rrd = lab
+    ts = pd.read_csv(out / "timeseries.csv")
+    n = len(ts)
+    n_cycles = int(ts["cycle"].max()) + 1
+    rows = read_summary(rrd)
+    per_sample = {f"/walk/world/{e}" for e in ("trunk", "trunk/pack", "trunk/pack/force", "trunk/reaction",
+                                              "measured_pack", "measured_pack/force", "markers/trunk/measured",
+                                              "markers/trunk/model", "markers/pack/measured", "markers/pack/model")}
+    per_sample |= {f"/walk/series/{ch}/{k}" for ch in CHANNELS for k in ("sim", "meas")}
+    cycles = {f"/cycles/{ch}/{k}" for ch in CHANNELS for k in ("sim", "meas", "sim_ensemble", "meas_ensemble")}
+    assert set(rows) == per_sample | cycles
+    assert all(rows[e] == n for e in per_sample) and all(rows[e] == N_POINTS for e in cycles)
+    tab = chunks_of(rrd)
+    assert column(tab["/cycles/Fp_y_N/sim"], "Scalars:scalars").shape == (N_POINTS, n_cycles)
+    assert column(tab["/cycles/Fp_y_N/meas_ensemble"], "Scalars:scalars").shape == (N_POINTS, 3)
+    assert column(tab["/walk/world/markers/pack/measured"], "Points3D:positions").shape == (n, 8, 3)
+
+
+def test_recording_values_round_trip(lab):
+    """Series equal timeseries.csv / cycles.csv; the trunk's pose is the trial's (quaternion order checked through
+    the rotation it gives); the pack sits at d + u along y_t; the arrows are the forces at the stated scale."""
+    from packmj.recording import FORCE_SCALE_M_PER_N
+
+    paths, out, rrd = lab
+    ts, cy = pd.read_csv(out / "timeseries.csv"), pd.read_csv(out / "cycles.csv")
+    tab = chunks_of(rrd)
+    t_ns = np.array(tab["/walk/series/u_m/sim"].column("time").cast("int64").to_pylist())
+    assert np.allclose(t_ns * 1e-9, ts["time_s"], atol=1e-9)
+    for ch in ("u_m", "Fp_y_N", "Mpack_x_Nm"):
+        for k in ("sim", "meas"):
+            y = column(tab[f"/walk/series/{ch}/{k}"], "Scalars:scalars")[:, 0]
+            assert np.allclose(y, ts[f"{k}_{ch}"], rtol=1e-8, atol=1e-9 * np.abs(ts[f"{k}_{ch}"]).max())
+        e = column(tab[f"/cycles/{ch}/sim_ensemble"], "Scalars:scalars")
+        assert np.allclose(e[:, 0], cy[f"sim_{ch}_mean"], rtol=1e-8)
+        assert np.allclose(e[:, 1] - e[:, 0], cy[f"sim_{ch}_sd"], rtol=1e-6, atol=1e-12)
+    q = column(tab["/walk/world/trunk"], "Transform3D:quaternion")[:, 0]     # rerun order: x, y, z, w
+    Rq = Rotation.from_quat(q).as_matrix()
+    Rt = Rotation.from_quat(ts[["trunk_quat_x", "trunk_quat_y", "trunk_quat_z", "trunk_quat_w"]].to_numpy())
+    assert np.max(np.abs(Rq - Rt.as_matrix())) < 1e-6                     # float32 storage
+    p = column(tab["/walk/world/trunk"], "Transform3D:translation")[:, 0]
+    assert np.allclose(p, ts[["trunk_pos_x_m", "trunk_pos_y_m", "trunk_pos_z_m"]], atol=1e-5)
+    pack = pm.load_pack(paths["pack"])
+    r = column(tab["/walk/world/trunk/pack"], "Transform3D:translation")[:, 0]
+    assert np.allclose(r[:, 1] - pack.d_m[1], ts["sim_u_m"], atol=1e-6)
+    assert np.allclose(r[:, [0, 2]], np.tile(pack.d_m[[0, 2]], (len(r), 1)), atol=1e-6)
+    f = column(tab["/walk/world/trunk/pack/force"], "Arrows3D:vectors")[:, 0]
+    assert np.allclose(f[:, 1] / FORCE_SCALE_M_PER_N, ts["sim_Fp_y_N"], atol=1e-3)
+
+
+def test_simulate_only_recording_has_no_measured_entities(tmp_path):
+    rrd = tmp_path / "w1.rrd"
+    assert main(["replay", str(W1 / "subject01_walk1_15s.trc"), "--grf", str(W1 / "subject01_walk1_grf_15s.mot"),
+                 "--pack", str(ROOT / "models" / "default_pack.toml"),
+                 "--markers", str(ROOT / "examples" / "markers_opensim_gait2354.toml"),
+                 "--out", str(tmp_path / "out"), "--rrd", str(rrd), "--quiet"]) == 0
+    rows = read_summary(rrd)
+    assert "/subject01_walk1_15s/world/trunk/pack" in rows and "/cycles/u_m/sim" in rows
+    assert [e for e in rows if "meas" in e] == ["/subject01_walk1_15s/world/markers/trunk/measured"]
+    assert "/subject01_walk1_15s/world/markers/trunk/model" in rows and not [e for e in rows if "/pack/" in e
+                                                                               and "markers" in e]
+
+
+def _fail(capsys, argv) -> str:
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0, err
+    return err
+
+
+def test_bad_recording_arguments_are_refused(tmp_path, capsys, lab):
+    paths, _, rrd = lab
+    base = ["replay", str(paths["c3d"]), "--pack", str(paths["pack"]), "--markers", str(paths["markers"]), "--quiet"]
+    err = _fail(capsys, base + ["--out", str(tmp_path / "o"), "--rrd", str(tmp_path / "rec.txt")])
+    assert "rec.txt" in err and ".rrd" in err and not (tmp_path / "o").exists()
+    err = _fail(capsys, base + ["--out", str(tmp_path / "o"), "--rrd", str(tmp_path / "nodir" / "r.rrd")])
+    assert "does not exist" in err and not (tmp_path / "o").exists()
+    junk = tmp_path / "junk.rrd"
+    junk.write_bytes(b"not a recording at all")
+    assert "not a rerun recording" in _fail(capsys, ["view", str(junk), "--viewer", "true"])
+    assert "no such recording" in _fail(capsys, ["view", str(tmp_path / "none.rrd"), "--viewer", "true"])
+    assert "--pack" in _fail(capsys, ["view", str(paths["c3d"]), "--viewer", "true"])
+    assert "one recording" in _fail(capsys, ["view", str(rrd), str(paths["c3d"]), "--viewer", "true"])
+    assert junk.read_bytes() == b"not a recording at all"
+
+
+def test_view_without_a_display_says_what_to_do(capsys, monkeypatch, lab):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr(sys, "platform", "linux")
+    err = _fail(capsys, ["view", str(lab[2])])
+    assert "no display" in err and "--web" in err and "--rrd" in err
+
+
+def test_view_opens_the_recording_in_the_viewer(tmp_path, capsys, lab):
+    """The viewer program gets the .rrd path; for trials, a recording that exists while it runs and is removed
+    after (without --rrd) or kept (with --rrd)."""
+    paths, _, rrd = lab
+    spy = tmp_path / "spy.py"
+    log = tmp_path / "spy.log"
+    spy.write_text("import sys, pathlib\n"
+                   f"pathlib.Path({str(log)!r}).open('a').write(sys.argv[-1] + ' ' + "
+                   "str(pathlib.Path(sys.argv[-1]).stat().st_size) + '\\n')\n")
+    viewer = f"{sys.executable} {spy}"
+    assert main(["view", str(rrd), "--viewer", viewer]) == 0
+    assert main(["view", str(paths["c3d"]), "--pack", str(paths["pack"]), "--markers", str(paths["markers"]),
+                 "--viewer", viewer, "--quiet"]) == 0
+    keep = tmp_path / "kept.rrd"
+    assert main(["view", str(paths["c3d"]), "--pack", str(paths["pack"]), "--markers", str(paths["markers"]),
+                 "--viewer", viewer, "--rrd", str(keep), "--quiet"]) == 0
+    calls = [line.rsplit(" ", 1) for line in log.read_text().splitlines()]
+    assert [Path(c[0]) for c in calls][0] == rrd and Path(calls[2][0]) == keep
+    assert all(int(size) > 100_000 for _, size in calls)
+    assert not Path(calls[1][0]).exists() and keep.exists()
+    assert set(read_summary(keep)) == set(read_summary(rrd))
+
+
+def test_viewer_exit_code_is_passed_on(tmp_path, lab):
+    r = subprocess.run([sys.executable, "-m", "packmj", "view", str(lab[2]), "--viewer",
+                        f"{sys.executable} -c 'import sys; sys.exit(3)'"], capture_output=True, text=True)
+    assert r.returncode == 3
