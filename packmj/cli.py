@@ -100,8 +100,11 @@ class _NewDir:
         return False
 
 
-def _rrd_path(path: str) -> Path:
-    p = _output_path(path)
+def _rrd_path(path: str, out_dir: Path | None = None) -> Path:
+    """--rrd FILE.rrd: in an existing folder, or in the output folder the command creates."""
+    p = Path(path)
+    if out_dir is None or p.parent.resolve() != out_dir.resolve():
+        p = _output_path(path)
     if p.suffix.lower() != ".rrd":
         raise PackmjError(f"--rrd {p}: expected a rerun recording file name ending in .rrd")
     return p
@@ -159,12 +162,22 @@ def cmd_view(args) -> int:
         return subprocess.call(viewer_command(path, web=args.web, program=args.viewer))
 
 
+def cmd_report(args) -> int:
+    from .report import write_report
+
+    folder = Path(args.folder)
+    out = _output_path(args.out) if args.out else None
+    path = write_report(folder, out)
+    print(f"packmj report: wrote {path}")
+    return 0
+
+
 def cmd_replay(args) -> int:
     from .replay import replay, summary_text, write_replay
 
     out = _output_dir(args.out)
     pack, mm = _replay_inputs(args)
-    rrd = _rrd_path(args.rrd) if args.rrd else None
+    rrd = _rrd_path(args.rrd, out) if args.rrd else None
     from .progress import Progress
 
     with Progress(len(args.trials), "replay", quiet=args.quiet) as prog:
@@ -456,6 +469,15 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--rrd", metavar="FILE.rrd", help="also write a rerun recording: trunk and pack boxes, markers "
                    "(measured and model), force arrows, time series and gait-cycle curves (open with packmj view)")
     r.set_defaults(func=cmd_replay)
+
+    rp = sub.add_parser("report", help="one self-contained HTML report of a replay, identify or discover folder",
+                        description="Reads an output folder of packmj replay (summary.json, cycles.csv), discover "
+                        "(discovery.json, discovery_curves.png) or identify (PARAMS.json) and writes one HTML file "
+                        "(default DIR/report.html): the verdict, figures embedded, metrics, parameters with units, "
+                        "warnings. Nothing is re-simulated.")
+    rp.add_argument("folder", metavar="DIR")
+    rp.add_argument("--out", metavar="FILE.html", help="report file (default DIR/report.html)")
+    rp.set_defaults(func=cmd_report)
 
     v = sub.add_parser("view", help="open a rerun recording, or replay trials and open theirs",
                        description="packmj view FILE.rrd opens a recording written by replay --rrd; packmj view "

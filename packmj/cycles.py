@@ -327,3 +327,20 @@ def ensemble(curves) -> tuple[np.ndarray, np.ndarray]:
     mean = c.mean(axis=0)
     sd = c.std(axis=0, ddof=1) if c.shape[0] > 1 else np.full(c.shape[1:], np.nan)
     return mean, sd
+
+
+@dataclass(frozen=True)
+class CycleCurves:
+    """Ensembles over the gait cycle, as figures and reports draw them: channel -> (101,) mean and SD, simulated
+    and measured (empty when simulate-only); trunk_dy (mean, SD) of the trunk CoM height, m; the phase summary;
+    the condition caption; the number of cycles and the cycle side."""
+
+    mean_sim: dict
+    sd_sim: dict
+    mean_meas: dict
+    sd_meas: dict
+    trunk_dy: tuple
+    phases: dict
+    caption: str
+    n_cycles: int
+    cycle_side: str = "left"

@@ -10,7 +10,7 @@ import numpy as np
 
 from .errors import PackmjError
 from .gait import WalkingGait, walking_trunk_motion
-from .pack import default_pack, pack_to_toml
+from .pack import default_pack, load_pack, pack_to_toml
 from .response import write_atomic, write_response_csv
 from .simulate import make_engine
 from .steady import steady_state_paper, steady_state_shooting
@@ -56,11 +56,6 @@ def run_demo(out: Path, *, n_cycles: int = 10) -> dict:
         "native_drive": bool(resp.info["native_drive"]),
         "wall_time_s": wall,
     }
-    write_atomic(out / "trunk_motion.csv", lambda t: trunk.table().to_csv(t, index=False, float_format="%.17g"))
-    write_atomic(out / "pack.toml", lambda t: Path(t).write_text(pack_to_toml(pack, "packmj default pack")))
-    write_response_csv(resp, out / "response.csv")
-    write_response_csv(ss, out / "steady_state.csv")
-    write_atomic(out / "summary.json", lambda t: Path(t).write_text(json.dumps(summary, indent=2) + "\n"))
     s = summary["steady_state"]
     print(f"packmj demo: {pack.mass_kg} kg pack, walking {gait.speed_mps} m/s at {gait.step_frequency_hz} steps/s, "
           f"{n_cycles} strides ({wall:.2f} s wall)")
@@ -73,5 +68,43 @@ def run_demo(out: Path, *, n_cycles: int = 10) -> dict:
           f"{s['cycles_shooting']} (states agree to {s['methods_max_state_difference']:.1e})")
     print(f"  MuJoCo vs analytic engine: max relative difference {rel:.1e}"
           f"{'' if summary['native_drive'] else ' (Python callback: no C compiler)'}")
-    print(f"outputs in {out.resolve()}/: trunk_motion.csv pack.toml response.csv steady_state.csv summary.json")
+    summary["virtual_lab"] = _virtual_lab(out, gait, pack, n_cycles)
+    write_atomic(out / "trunk_motion.csv", lambda t: trunk.table().to_csv(t, index=False, float_format="%.17g"))
+    write_atomic(out / "pack.toml", lambda t: Path(t).write_text(pack_to_toml(pack, "packmj default pack")))
+    write_response_csv(resp, out / "response.csv")
+    write_response_csv(ss, out / "steady_state.csv")
+    write_atomic(out / "summary.json", lambda t: Path(t).write_text(json.dumps(summary, indent=2) + "\n"))
+    v = summary["virtual_lab"]
+    print(f"outputs in {out.resolve()}/: trunk_motion.csv pack.toml response.csv steady_state.csv summary.json, "
+          "virtual_lab/ (the measured trial), replay/ (its replay, figures, report and recording)")
+    print(f"report:    {Path(v['report']).resolve()}")
+    print(f"recording: {Path(v['recording']).resolve()} (open with: packmj view {Path(v['recording']).resolve()})")
     return summary
+
+
+def _virtual_lab(out: Path, gait: WalkingGait, pack, n_cycles: int) -> dict:
+    """The walking measured in the virtual lab (pack markers, 0.5 mm noise), replayed against the model: the
+    replay folder with its figures, its HTML report and its rerun recording."""
+    from .figures import paper_figures
+    from .markermap import load_marker_map
+    from .recording import write_recording
+    from .replay import replay, write_replay
+    from .report import P_DIFFERS, PRIMARY, write_report
+    from .synth import CoreTruth, SynthOptions, gait_source, synthesize, write_synth
+
+    lab, rep = out / "virtual_lab", out / "replay"
+    lab.mkdir(exist_ok=True)
+    rep.mkdir(exist_ok=True)
+    trunk, events, start = gait_source(gait, n_cycles=n_cycles)
+    st = synthesize(trunk, events, CoreTruth(pack), SynthOptions(noise_m=0.5e-3, seed=1), record_from_s=start)
+    files = write_synth(st, lab, name="demo_walk")
+    res = replay([files["c3d"]], load_pack(files["pack"]), load_marker_map(files["markers"]))
+    write_replay(res, rep)
+    paper_figures(res, rep)
+    rrd = write_recording(res, rep / "demo_walk.rrd")
+    html = write_report(rep)
+    differ = [ch for ch in PRIMARY if ch in res.gaps and res.gaps[ch].p_value < P_DIFFERS]
+    print(f"  virtual lab: {res.n_cycles} measured gait cycles (pack markers, 0.5 mm noise) replayed against the "
+          f"model: {'differs on ' + ', '.join(differ) if differ else 'no main channel differs beyond the cycle-to-cycle variability'}")
+    return {"trial": str(files["c3d"]), "cycles": res.n_cycles, "differs": differ, "report": str(html),
+            "recording": str(rrd)}

@@ -852,7 +852,7 @@ def plot_curves(d: Discovery, path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .discrepancy import _display_unit
+    from .discrepancy import display_unit
 
     pct = np.linspace(0, 100, N_POINTS)
     fig, axs = plt.subplots(2, len(CHANNELS), figsize=(3.2 * len(CHANNELS), 5.6), sharex=True, squeeze=False)
@@ -860,7 +860,7 @@ def plot_curves(d: Discovery, path) -> None:
         for col, ch in enumerate(CHANNELS):
             ax = axs[row, col]
             s, m = _stack(fit.heldout_preds, ch)
-            sc, unit = _display_unit(ch)
+            sc, unit = display_unit(ch)
             for arr, colr, lab in ((m, "tab:blue", "measured"), (s, "tab:red", "simulated (held-out)")):
                 mu, sd = arr.mean(axis=0) * sc, arr.std(axis=0, ddof=1) * sc
                 ax.plot(pct, mu, color=colr, lw=1.5, label=lab)

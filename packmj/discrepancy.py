@@ -74,7 +74,7 @@ class ChannelGap:
     def evidence(self) -> str:
         """One sentence a biomechanist reads: which channel, which phase of gait, which harmonic (the three
         largest regions of difference)."""
-        scale, unit = _display_unit(self.channel)
+        scale, unit = display_unit(self.channel)
         if not self.significant:
             return (f"{self.channel}: no difference beyond cycle-to-cycle variability ({self.n_cycles} cycles, "
                     f"p = {self.p_value:.2f})")
@@ -93,7 +93,7 @@ class ChannelGap:
         return text
 
 
-def _display_unit(channel: str) -> tuple[float, str]:
+def display_unit(channel: str) -> tuple[float, str]:
     """(scale, unit) for reporting a channel named with its unit suffix (u_m in mm, angles in degrees)."""
     for suffix, scale, unit in (("_mps2", 1.0, "m/s^2"), ("_mps", 1.0, "m/s"), ("_Nm", 1.0, "N m"), ("_N", 1.0, "N"),
                                 ("_m", 1e3, "mm"), ("_rad", 180.0 / 3.141592653589793, "deg")):

@@ -83,6 +83,19 @@ CATALOGUE: dict[str, EffectSpec] = {s.name: s for s in (
         Param("pivot_above_com_m", 0.25, -1.0, 1.0, fitted=False, doc="pivot height above the pack CoM")),
         "pack rotation in the plane of the back (about x_t) on a rotational spring-damper"),
 )}
+#: Unit suffixes of parameter keys (longest first), as displayed.
+_UNIT_SUFFIXES = (("_Nms_per_rad", "N m s/rad"), ("_Nm_per_rad", "N m/rad"), ("_Ns_per_m", "N s/m"),
+                  ("_N_per_m", "N/m"), ("_mps", "m/s"), ("_kg", "kg"), ("_N", "N"), ("_m", "m"), ("_rad", "rad"))
+
+
+def unit_of(key: str) -> str:
+    """The unit a parameter key states in its name (``k_N_per_m`` -> ``N/m``); '' for a dimensionless one."""
+    for suffix, unit in _UNIT_SUFFIXES:
+        if key.endswith(suffix):
+            return unit
+    return ""
+
+
 #: Effects with their own degrees of freedom (MJCF joints), in state order after (u, u_dot).
 DOF_EFFECTS = ("tissue_compliance", "lateral_slide", "pack_roll")
 

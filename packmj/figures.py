@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .cycles import CycleCurves
 from .errors import PackmjError
 
 RED, BLUE = "#d62728", "#1f77b4"
@@ -79,32 +80,35 @@ def _save(fig, path, fmt: str) -> None:
         fig.savefig(path, format=fmt, dpi=120)
 
 
-def paper_figures(res, out_dir, *, name: str = "fig") -> dict:
-    """Write DIR/<name>_displacement.{png,svg} and DIR/<name>_forces.{png,svg} for a ReplayResult."""
+def curves_of(res) -> CycleCurves:
+    """The figures' data from a ReplayResult."""
+    return CycleCurves(mean_sim=res.mean_sim, sd_sim=res.sd_sim, mean_meas=res.mean_meas, sd_meas=res.sd_meas,
+                       trunk_dy=res.trunk_dy, phases=res.phases or {}, caption=condition_text(res) if res.n_cycles else "",
+                       n_cycles=res.n_cycles, cycle_side=res.cycle_side)
+
+
+def figure_objects(c: CycleCurves) -> dict:
+    """{"displacement": Figure, "forces": Figure} (matplotlib, Agg); the caller closes them."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .response import write_all_atomic
-
-    if not res.n_cycles:
+    if not c.n_cycles:
         raise PackmjError("no full gait cycle in the trials: the figures are over the gait cycle")
-    out = Path(out_dir)
-    cap = condition_text(res)
-    ph = res.phases or {}
+    cap, ph = c.caption, c.phases or {}
     figs = {}
     # displacement: u (sim, meas) and the trunk CoM's vertical displacement
     fig, (a, b) = plt.subplots(2, 1, figsize=(6.4, 6.4), sharex=True)
     for ax in (a, b):
         _shade(ax, ph)
-    _curve(a, res.mean_sim["u_m"] * 1e3, res.sd_sim["u_m"] * 1e3, RED, "simulated")
-    if "u_m" in res.mean_meas:
-        _curve(a, res.mean_meas["u_m"] * 1e3, res.sd_meas["u_m"] * 1e3, BLUE, "measured")
+    _curve(a, c.mean_sim["u_m"] * 1e3, c.sd_sim["u_m"] * 1e3, RED, "simulated")
+    if "u_m" in c.mean_meas:
+        _curve(a, c.mean_meas["u_m"] * 1e3, c.sd_meas["u_m"] * 1e3, BLUE, "measured")
     a.set_ylabel("u (mm)")
     a.set_title("(a) pack displacement along the back", loc="left", fontsize=9)
     _legend(a)
-    m, s = res.trunk_dy
+    m, s = c.trunk_dy
     _curve(b, m * 1e3, s * 1e3, BLUE, "measured")
     b.set_ylabel("mm")
     b.set_xlabel("gait cycle (%)")
@@ -117,9 +121,9 @@ def paper_figures(res, out_dir, *, name: str = "fig") -> dict:
     for ax, (ch, title) in zip(axs, (("Fp_y_N", "(a) longitudinal pack force F_py"),
                                      ("Fp_x_N", "(b) normal pack force F_px"), ("Fp_z_N", "(c) lateral pack force F_pz"))):
         _shade(ax, ph)
-        _curve(ax, res.mean_sim[ch], res.sd_sim[ch], RED, "simulated")
-        if ch in res.mean_meas:
-            _curve(ax, res.mean_meas[ch], res.sd_meas[ch], BLUE, "measured")
+        _curve(ax, c.mean_sim[ch], c.sd_sim[ch], RED, "simulated")
+        if ch in c.mean_meas:
+            _curve(ax, c.mean_meas[ch], c.sd_meas[ch], BLUE, "measured")
         ax.set_ylabel("N")
         ax.set_title(title, loc="left", fontsize=9)
     _legend(axs[0])
@@ -127,6 +131,41 @@ def paper_figures(res, out_dir, *, name: str = "fig") -> dict:
     fig.suptitle(cap, fontsize=8, wrap=True)
     fig.tight_layout(rect=(0, 0, 1, 0.96))
     figs["forces"] = fig
+    return figs
+
+
+def moment_figure(c: CycleCurves):
+    """The pack's moment on the trunk about the trunk CoM, M_pack x, y, z (trunk axes), as the force figure."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axs = plt.subplots(3, 1, figsize=(6.4, 8.4), sharex=True)
+    for ax, ax_name in zip(axs, "xyz"):
+        ch = f"Mpack_{ax_name}_Nm"
+        _shade(ax, c.phases or {})
+        _curve(ax, c.mean_sim[ch], c.sd_sim[ch], RED, "simulated")
+        if ch in c.mean_meas:
+            _curve(ax, c.mean_meas[ch], c.sd_meas[ch], BLUE, "measured")
+        ax.set_ylabel("N m")
+        ax.set_title(f"({'abc'['xyz'.index(ax_name)]}) pack moment on the trunk M_pack,{ax_name} (trunk axes)",
+                     loc="left", fontsize=9)
+    _legend(axs[0])
+    axs[-1].set_xlabel("gait cycle (%)")
+    fig.suptitle(c.caption, fontsize=8, wrap=True)
+    fig.tight_layout(rect=(0, 0, 1, 0.96))
+    return fig
+
+
+def paper_figures(res, out_dir, *, name: str = "fig") -> dict:
+    """Write DIR/<name>_displacement.{png,svg} and DIR/<name>_forces.{png,svg} for a ReplayResult (or CycleCurves)."""
+    import matplotlib.pyplot as plt
+
+    from .response import write_all_atomic
+
+    out = Path(out_dir)
+    figs = figure_objects(res if isinstance(res, CycleCurves) else curves_of(res))
     writers, paths = {}, {}
     for key, f in figs.items():
         for ext in ("png", "svg"):

@@ -436,7 +436,7 @@ def _finish(method, theta, cov, held, base_pack, diag, source) -> FitResult:
         warnings.append(f"the estimate is not a valid suspension ({e}); the pack file is not written")
         pack = None
     if diag["poorly_determined"]:
-        warnings.append("poorly determined (SD > 1/3 of the estimate): " + ", ".join(diag["poorly_determined"]))
+        warnings.append("poorly determined (3 SD > 10 % of the estimate): " + ", ".join(diag["poorly_determined"]))
     return FitResult(method=method, theta=theta, cov=cov, held=held, pack=pack, diagnosis=diag, warnings=warnings)
 
 
@@ -812,7 +812,7 @@ def identify_gait(series: list[GaitSeries], base: Pack, *, fix=(), rig: RigData 
     Gait data rarely determine all nine parameters: with ``select`` (default) the fit is built up by forward
     selection. It starts with the linear law (a1, b1, c1; with rig data: every parameter the rig determines),
     the others held at the base values; each other parameter is then tried in turn and kept when it is
-    determined (SD < 1/3 of the estimate), leaves the others determined, and lowers the cost significantly
+    determined (3 SD < 10 % of the estimate), leaves the others determined, and lowers the cost significantly
     (likelihood ratio > 3.84, chi-square 1 dof at 95 %); the best is added and the round repeated. A free
     parameter that turns poorly determined is held again. Residual weights: a first fit, then each trial and
     channel re-weighted by its RMS residual. ``select=False`` fits every parameter not in ``fix``.

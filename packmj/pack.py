@@ -373,6 +373,33 @@ def pack_to_toml(p: Pack, header: str = "") -> str:
     return "\n".join(lines) + "\n"
 
 
+def parameter_table(pack: Pack) -> list[dict]:
+    """Every parameter of a pack as rows {"group", "name", "value", "unit", "meaning"}: mass, inertia, d, a1..c3,
+    the effects' parameters (for reports)."""
+    from .effects import CATALOGUE, unit_of
+
+    rows = [{"group": "pack", "name": "mass_kg", "value": pack.mass_kg, "unit": "kg", "meaning": "stated pack mass"}]
+    J = pack.J_kgm2
+    for i, j in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)):
+        rows.append({"group": "pack", "name": f"J_{'xyz'[i]}{'xyz'[j]}_kgm2", "value": float(J[i, j]), "unit": "kg m^2",
+                     "meaning": "inertia about the pack CoM, pack axes"})
+    for i, ax in enumerate("xyz"):
+        rows.append({"group": "pack", "name": f"d_{ax}_m", "value": float(pack.d_m[i]), "unit": "m",
+                     "meaning": "unloaded pack CoM relative to the trunk CoM, trunk axes"})
+    from .chain import PARAM_NAMES, PARAM_UNITS
+
+    meaning = {"a": "elastic", "b": "damping", "c": "inertial"}
+    values = (*pack.suspension.a, *pack.suspension.b, *pack.suspension.c)
+    for n, unit, v in zip(PARAM_NAMES, PARAM_UNITS, values):
+        rows.append({"group": "suspension", "name": n, "value": float(v), "unit": unit,
+                     "meaning": f"{meaning[n[0]]} term, order {n[1]} (eq. 7)"})
+    for e in pack.effects:
+        docs = {p.name: p.doc for p in CATALOGUE[e.name].params}
+        for k, v in e.values:
+            rows.append({"group": e.name, "name": k, "value": float(v), "unit": unit_of(k), "meaning": docs.get(k, "")})
+    return rows
+
+
 def default_pack() -> Pack:
     """The documented default pack: 11.5 kg (the paper's light load), suspension values are *estimates*.
 

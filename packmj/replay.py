@@ -30,10 +30,11 @@ import pandas as pd
 from . import cycles as cyc
 from . import metrics as met
 from .errors import PackmjError
+from .figures import condition_text
 from .markermap import MarkerMap
 from .measured import MeasuredPack, measure_pack
-from .pack import G_MPS2, Pack
-from .response import OUTPUT_COLUMNS, SPLIT_COLUMNS, PackResponse, json_safe, write_all_atomic
+from .pack import G_MPS2, Pack, parameter_table
+from .response import OUTPUT_COLUMNS, SPLIT_COLUMNS, PackResponse, json_safe, read_json_object, write_all_atomic
 from .kinematics import continuous_quat_wxyz
 from .simulate import cycle_steady_state, make_engine
 from .trial import Trial, load_trial
@@ -368,6 +369,8 @@ def summary_dict(res: ReplayResult) -> dict:
         "mode": "compare" if res.compared else "simulate-only",
         "channels": list(CHANNELS), "cycles_total": res.n_cycles,
         "phases": res.phases, "phases_text": cyc.format_phases(res.phases) if res.phases else "",
+        "condition": condition_text(res) if res.n_cycles else "",
+        "pack_parameters": parameter_table(res.pack),
         "trials": trials,
         "metrics": res.metrics,
         "discrepancy": {ch: {"significant": g.significant, "p_value": g.p_value, "evidence": g.evidence(),
@@ -433,3 +436,26 @@ def summary_text(res: ReplayResult) -> str:
     if len(sm["warnings"]) > MAX_WARNING_LINES:
         lines.append(f"  ... {len(sm['warnings']) - MAX_WARNING_LINES} more warnings in summary.json")
     return "\n".join(lines)
+
+
+def read_curves(out_dir) -> tuple[dict, cyc.CycleCurves]:
+    """(summary.json, the cycle curves of cycles.csv) of a replay output folder; a missing or malformed file is a
+    PackmjError naming it."""
+    out = Path(out_dir)
+    sm = read_json_object(out / "summary.json")
+    p = out / "cycles.csv"
+    try:
+        df = pd.read_csv(p)
+    except (OSError, ValueError) as e:
+        raise PackmjError(f"{p}: cannot read the replay's cycle curves ({e})") from None
+    if "gait_pct" not in df.columns:
+        raise PackmjError(f"{p}: no gait_pct column; expected the cycles.csv packmj replay writes")
+    pick = (lambda kind, stat: {ch: df[f"{kind}_{ch}_{stat}"].to_numpy() for ch in CHANNELS
+                                if f"{kind}_{ch}_{stat}" in df.columns})
+    dy = (df["trunk_dy_m_mean"].to_numpy(), df["trunk_dy_m_sd"].to_numpy()) if "trunk_dy_m_mean" in df.columns else ()
+    curves = cyc.CycleCurves(mean_sim=pick("sim", "mean"), sd_sim=pick("sim", "sd"), mean_meas=pick("meas", "mean"),
+                             sd_meas=pick("meas", "sd"), trunk_dy=dy, phases=sm.get("phases") or {},
+                             caption=sm.get("condition", ""), n_cycles=int(sm.get("cycles_total", 0)),
+                             cycle_side=sm.get("cycle_side", "left"))
+    return sm, curves
+

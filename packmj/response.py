@@ -115,6 +115,21 @@ def _umask_mode() -> int:
     return 0o666 & ~mask
 
 
+def read_json_object(p: Path) -> dict:
+    """A JSON object from a file; a missing or malformed file is a PackmjError naming it."""
+    import json
+
+    try:
+        d = json.loads(Path(p).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise PackmjError(f"{p}: not found") from None
+    except (OSError, ValueError) as e:
+        raise PackmjError(f"{p}: not readable JSON ({e})") from None
+    if not isinstance(d, dict):
+        raise PackmjError(f"{p}: expected a JSON object")
+    return d
+
+
 def write_atomic(path: str | Path, write) -> None:
     """Call ``write(tmp_path)`` then rename onto ``path``: readers never see a partial file."""
     write_all_atomic({path: write})

@@ -145,6 +145,11 @@ def test_cli_discover_writes_the_outputs_replay_accepts(tmp_path, capsys):
     disc = pm.load_pack(out / "pack_discovered.toml")
     assert disc.effect("strap_preload")["F0_N"] == pytest.approx(-30.0, rel=0.05)
     assert {p: p.read_bytes() for p in before} == before  # inputs untouched
+    # the report of the discover folder: the effect named with its parameter and unit, the curves embedded
+    assert main(["report", str(out)]) == 0
+    html = (out / "report.html").read_text()
+    assert "Missing effect found: strap_preload</b> (F0_N = " in html and " N)" in html
+    assert html.count("src='data:image/png;base64,") == 1 and "Round 1: strap_preload" in html
     # replay accepts the augmented pack, and its gap is gone
     rep = tmp_path / "rep"
     assert main(["replay", str(trials[0]), "--pack", str(out / "pack_discovered.toml"), "--markers", str(mmf),

@@ -145,6 +145,16 @@ def test_bad_recording_arguments_are_refused(tmp_path, capsys, lab):
     assert "--pack" in _fail(capsys, ["view", str(paths["c3d"]), "--viewer", "true"])
     assert "one recording" in _fail(capsys, ["view", str(rrd), str(paths["c3d"]), "--viewer", "true"])
     assert junk.read_bytes() == b"not a recording at all"
+    err = _fail(capsys, base + ["--out", str(tmp_path / "o"), "--rrd", str(tmp_path / "o" / "r.txt")])
+    assert "r.txt" in err and not (tmp_path / "o").exists()
+
+
+def test_recording_inside_the_new_output_folder(tmp_path, lab):
+    paths = lab[0]
+    out = tmp_path / "new"
+    assert main(["replay", str(paths["c3d"]), "--pack", str(paths["pack"]), "--markers", str(paths["markers"]),
+                 "--out", str(out), "--rrd", str(out / "walk.rrd"), "--quiet"]) == 0
+    assert "/walk/world/trunk" in read_summary(out / "walk.rrd")
 
 
 def test_view_without_a_display_says_what_to_do(capsys, monkeypatch, lab):
