@@ -28,8 +28,11 @@ def cmd_simulate(args) -> int:
     out = _output_path(args.out)
     pack = load_pack(args.pack)
     trunk = read_trunk_table(args.trunk_table, periodic=args.steady_state)
-    resp = simulate(pack, trunk, engine=args.engine, steady=args.steady_state, steady_method=args.steady_method,
-                    dt_max_s=args.dt_max)
+    from .progress import Progress
+
+    with Progress(None, "steady state", quiet=args.quiet or not args.steady_state) as prog:
+        resp = simulate(pack, trunk, engine=args.engine, steady=args.steady_state, steady_method=args.steady_method,
+                        dt_max_s=args.dt_max, progress=prog)
     write_response_csv(resp, out)
     msg = (f"packmj simulate: {len(resp.time_s)} samples, engine {args.engine}, u {1e3 * resp.u_m.min():.2f} .. "
            f"{1e3 * resp.u_m.max():.2f} mm, Fp_y {resp.Fp_N[:, 1].min():.1f} .. {resp.Fp_N[:, 1].max():.1f} N")
@@ -428,6 +431,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--steady-method", choices=("shooting", "paper"), default="shooting",
                    help="Newton shooting (default) or the paper's repeat-until-periodic")
     s.add_argument("--dt-max", type=float, default=1e-3, metavar="S", help="largest integration step (s)")
+    s.add_argument("--quiet", action="store_true", help="no progress bar for the steady-state search (it is drawn "
+                   "only on a terminal)")
     s.set_defaults(func=cmd_simulate)
 
     g = sub.add_parser("gait", help="write a generated walking trunk pose table",

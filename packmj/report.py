@@ -407,7 +407,7 @@ def render(folder) -> str:
     return ("<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
             f"<title>packmj report: {_e(folder.resolve().name)}</title><style>{CSS}</style></head><body>"
             f"<h1>packmj report: {_e(folder.resolve().name)}</h1>"
-            f"<p class='meta'>{_e(kinds)} output in <code>{_e(folder.resolve())}</code>; packmj {__version__}, "
+            f"<p class='meta'>{_e(kinds)} output in <code>{_e(folder)}</code>; packmj {__version__}, "
             f"{_e(now)}. Backpack model of Ren, Jones &amp; Howard (2013): the pack slides along the back on a "
             "cubic suspension; u is its displacement along the back, F_p the bearer's force on the pack (pack "
             "axes: x normal to the back, y along it, z lateral), M_pack the pack's moment on the trunk about the "

@@ -31,23 +31,25 @@ def as_cycle(trunk: TrunkMotion) -> TrunkMotion:
 
 
 def steady_state(pack: Pack, trunk: TrunkMotion, *, engine: str = "mujoco", method: str = "shooting",
-                 tol: float = STEADY_TOL, dt_max_s: float = DT_MAX_S) -> SteadyState:
+                 tol: float = STEADY_TOL, dt_max_s: float = DT_MAX_S, progress=None) -> SteadyState:
     """Periodic pack response to ``trunk`` taken as one gait cycle repeated (last sample = first + period)."""
     if method not in STEADY_METHODS:
         raise PackmjError(f"unknown steady-state method {method!r}; expected one of {', '.join(STEADY_METHODS)}")
     eng = make_engine(pack, as_cycle(trunk), engine, dt_max_s=dt_max_s)
-    return STEADY_METHODS[method](eng, tol=tol)
+    return STEADY_METHODS[method](eng, tol=tol, progress=progress)
 
 
 def simulate(pack: Pack, trunk: TrunkMotion, *, engine: str = "mujoco", steady: bool = False,
-             steady_method: str = "shooting", dt_max_s: float = DT_MAX_S) -> PackResponse:
+             steady_method: str = "shooting", dt_max_s: float = DT_MAX_S, progress=None) -> PackResponse:
     """Pack response to a prescribed trunk motion at the trunk's sample times.
 
     From u = u_dot = 0 at the first sample, or with ``steady=True`` the periodic solution over the trunk
-    motion taken as one cycle (``info`` then holds the method, cycles simulated and residual).
+    motion taken as one cycle (``info`` then holds the method, cycles simulated and residual; ``progress`` is
+    called per cycle of the search).
     """
     if steady:
-        return steady_state(pack, trunk, engine=engine, method=steady_method, dt_max_s=dt_max_s).response
+        return steady_state(pack, trunk, engine=engine, method=steady_method, dt_max_s=dt_max_s,
+                            progress=progress).response
     return make_engine(pack, trunk, engine, dt_max_s=dt_max_s).run(0.0, 0.0)
 
 

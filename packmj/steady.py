@@ -60,8 +60,9 @@ def _finish(resp, x0, cycles, res, method, hist) -> SteadyState:
     return SteadyState(resp, tuple(float(v) for v in x0), cycles, res, method, tuple(hist))
 
 
-def steady_state_paper(engine, *, tol: float = STEADY_TOL, max_cycles: int = 500) -> SteadyState:
-    """The paper's method: from rest, repeat the cycle until its start and end states agree within tol."""
+def steady_state_paper(engine, *, tol: float = STEADY_TOL, max_cycles: int = 500, progress=None) -> SteadyState:
+    """The paper's method: from rest, repeat the cycle until its start and end states agree within tol.
+    ``progress(message)``, if given, is called after every cycle."""
     from .effects import state_size
 
     x = (0.0,) * state_size(engine.pack.effects)
@@ -70,6 +71,8 @@ def steady_state_paper(engine, *, tol: float = STEADY_TOL, max_cycles: int = 500
         resp = engine.run(*x)
         res = _residual(resp, x)
         hist.append(res)
+        if progress:
+            progress(f"cycle {k}, residual {res:.2g}")
         if res < tol:
             return _finish(resp, x, k, res, "paper", hist)
         x = resp.final_state
@@ -102,7 +105,7 @@ def monodromy(pack: Pack, trunk: TrunkMotion, resp: PackResponse) -> np.ndarray:
     return Phi
 
 
-def steady_state_shooting(engine, *, tol: float = STEADY_TOL, max_cycles: int = 30) -> SteadyState:
+def steady_state_shooting(engine, *, tol: float = STEADY_TOL, max_cycles: int = 30, progress=None) -> SteadyState:
     """Newton shooting on the cycle map with the monodromy Jacobian; see the module docstring. A pack with
     effects uses a forward-difference Jacobian instead (one extra cycle per state component), from the static
     state under the cycle's mean gravity and trunk acceleration."""
@@ -112,7 +115,7 @@ def steady_state_shooting(engine, *, tol: float = STEADY_TOL, max_cycles: int = 
         A0 = A0[:-1]  # one period: the last sample repeats the first
         x = np.array([pack.static_sag_m(-float(np.mean(A0))), 0.0])  # static sag under the mean load
         return _newton(engine, x, lambda x, resp, F: (monodromy(pack, trunk, resp) - np.eye(2), 0),
-                       tol=tol, max_cycles=max_cycles, hint="is the suspension damped (b1 > 0)?")
+                       tol=tol, max_cycles=max_cycles, hint="is the suspension damped (b1 > 0)?", progress=progress)
     from .analytic import gravity_pack, static_state
 
     ks = trunk.samples
@@ -130,12 +133,13 @@ def steady_state_shooting(engine, *, tol: float = STEADY_TOL, max_cycles: int = 
         return J, n
 
     return _newton(engine, x, fd_jacobian, tol=tol, max_cycles=max(max_cycles, 8 * (n + 1)),
-                   hint="is every effect damped?")
+                   hint="is every effect damped?", progress=progress)
 
 
-def _newton(engine, x, jacobian, *, tol: float, max_cycles: int, hint: str) -> SteadyState:
+def _newton(engine, x, jacobian, *, tol: float, max_cycles: int, hint: str, progress=None) -> SteadyState:
     """Newton on P(x) - x = 0 from x; jacobian(x, resp, F) -> (dF/dx, engine cycles it cost). A step that
-    raises the residual is halved back towards the best point. Counts every engine cycle against max_cycles."""
+    raises the residual is halved back towards the best point. Counts every engine cycle against max_cycles.
+    ``progress(message)``, if given, is called after every Newton iterate's cycle."""
     hist, cycles, best = [], 0, None
     while cycles < max_cycles:
         resp = engine.run(*x)
@@ -143,6 +147,8 @@ def _newton(engine, x, jacobian, *, tol: float, max_cycles: int, hint: str) -> S
         F = np.array(resp.final_state) - x
         res = float(np.max(np.abs(F)))
         hist.append(res)
+        if progress:
+            progress(f"Newton iterate {len(hist)}, residual {res:.2g} ({cycles} cycles)")
         if res < tol:
             return _finish(resp, x, cycles, res, "shooting", hist)
         if best is not None and res > best[0]:

@@ -2,7 +2,11 @@
 
 import io
 
+from pathlib import Path
+
 from packmj.progress import Progress
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 class Tty(io.StringIO):
@@ -26,3 +30,38 @@ def test_silent_off_a_terminal_and_when_quiet():
             p("a")
             p("b")
         assert stream.getvalue() == "" and p.done == 2
+
+
+def test_steady_state_search_reports_every_cycle():
+    """The steady-state search calls progress once per cycle map evaluation (shooting) or cycle (paper), with the
+    residual it reached; the last one is below the tolerance."""
+    import packmj as pm
+    from packmj.gait import WalkingGait, walking_trunk_motion
+    from packmj.simulate import steady_state
+    from packmj.steady import STEADY_TOL
+
+    cycle = walking_trunk_motion(WalkingGait(), n_cycles=1, periodic=True)
+    for method in ("shooting", "paper"):
+        seen = []
+        ss = steady_state(pm.default_pack(), cycle, method=method, progress=seen.append)
+        assert len(seen) == len(ss.history)
+        assert float(seen[-1].split("residual ")[1].split()[0]) < STEADY_TOL
+
+
+def test_cli_simulate_steady_state_draws_its_bar(tmp_path, monkeypatch, capsys):
+    import sys
+
+    from packmj.cli import main
+
+    table = tmp_path / "cycle.csv"
+    assert main(["gait", str(table), "--cycles", "1"]) == 0
+    tty = Tty()
+    monkeypatch.setattr(sys, "stderr", tty)
+    assert main(["simulate", str(table), "--pack", str(ROOT / "models" / "default_pack.toml"), "--out", str(tmp_path / "o.csv"),
+                 "--steady-state"]) == 0
+    assert "steady state 1" in tty.getvalue() and "Newton iterate 1" in tty.getvalue()
+    tty2 = Tty()
+    monkeypatch.setattr(sys, "stderr", tty2)
+    assert main(["simulate", str(table), "--pack", str(ROOT / "models" / "default_pack.toml"), "--out", str(tmp_path / "o.csv"),
+                 "--steady-state", "--quiet"]) == 0
+    assert tty2.getvalue() == ""
