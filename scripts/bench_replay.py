@@ -1,6 +1,7 @@
 """Benchmark: replay of the 15 s shared treadmill trial (TRC 60 Hz + GRF) and of a 15 s virtual-lab C3D trial.
 
-Target (issue 3): a 15 s trial replays in <= 5 s. Prints the wall time of each stage and the ratio to the target.
+Target (issue 3): a 15 s trial replays in <= 5 s. Prints the wall time of each stage and the ratio to the target,
+then what the visual outputs (issue 6: rerun recording, figures, HTML report) add to it.
 Run: python scripts/bench_replay.py
 """
 
@@ -41,6 +42,27 @@ def bench(label, path, pack, mm, grf=None, repeats=3):
           f"({'compare' if r.meas is not None else 'simulate-only'})")
     print(f"  load+prepare {load:.2f} s, simulate+measure+cycles {sim:.2f} s, ensemble+write {out:.2f} s; "
           f"total {total:.2f} s (best of {repeats}); total/target = {total / TARGET_S:.2f}")
+    bench_visual(res, total)
+
+
+def bench_visual(res, replay_s: float) -> None:
+    """The visual outputs of one replay: rerun recording (--rrd), paper figures (--figures), the HTML report."""
+    from packmj.figures import paper_figures
+    from packmj.recording import write_recording
+    from packmj.report import write_report
+
+    with tempfile.TemporaryDirectory() as d:
+        write_replay(res, d)
+        t0 = time.perf_counter()
+        rrd = write_recording(res, Path(d) / "rec.rrd")
+        t1 = time.perf_counter()
+        paper_figures(res, d)
+        t2 = time.perf_counter()
+        html = write_report(d)
+        t3 = time.perf_counter()
+        print(f"  visual outputs: recording {t1 - t0:.2f} s ({rrd.stat().st_size / 1e6:.1f} MB), figures "
+              f"{t2 - t1:.2f} s, report {t3 - t2:.2f} s ({html.stat().st_size / 1e6:.2f} MB); together "
+              f"{(t3 - t0) / replay_s:.2f} x the replay")
 
 
 def bench_cli(repeats=3):
