@@ -83,7 +83,9 @@ def _blueprint(rrb, keys: list[str], channels: list[str]):
         tabs.append(rrb.Horizontal(views, rrb.Vertical(*plots), column_shares=[3, 2], name=k))
     if channels:
         shown = [ch for p in PLOTS for ch in p if ch in channels]
-        tabs.append(rrb.Grid(*[rrb.TimeSeriesView(origin=f"/cycles/{ch}", name=f"{ch} over the gait cycle (%)")
+        tabs.append(rrb.Grid(*[rrb.TimeSeriesView(origin=f"/cycles/{ch}", name=f"{ch} over the gait cycle (%): "
+                                                  "simulated red, measured blue; thin: cycles, thick: mean ± SD",
+                                                  plot_legend=rrb.PlotLegend(visible=False))
                                for ch in shown], name="gait cycle (timeline gait_pct)"))
     return rrb.Blueprint(rrb.Tabs(*tabs), rrb.TimePanel(timeline="time"), collapse_panels=False)
 

@@ -192,3 +192,56 @@ def test_viewer_exit_code_is_passed_on(tmp_path, lab):
     r = subprocess.run([sys.executable, "-m", "packmj", "view", str(lab[2]), "--viewer",
                         f"{sys.executable} -c 'import sys; sys.exit(3)'"], capture_output=True, text=True)
     assert r.returncode == 3
+
+
+def test_rerun_viewer_loads_the_recording_and_its_blueprint(lab, monkeypatch):
+    """rerun's own viewer, headless on a software Vulkan driver, opens the recording: both timelines with the
+    trial's span, every view of the blueprint (3D lab and trunk frame, the series plots, the gait-cycle plots)
+    with its origin and no view report, no warning or error in the viewer's log, and a screenshot with the
+    pack's red drawn."""
+    import glob
+    import io
+    import socket
+    import time
+
+    import matplotlib.image as mpimg
+    import rerun_cli
+    from rerun.experimental import ViewerClient
+
+    if not (glob.glob("/usr/share/vulkan/icd.d/*.json") or glob.glob("/etc/vulkan/icd.d/*.json")):
+        pytest.skip("rerun's headless viewer needs a Vulkan driver (Debian package mesa-vulkan-drivers: software "
+                    "Vulkan); none installed (.ci/run installs it where apt-get is available)")
+    paths, out, rrd = lab
+    ts = pd.read_csv(out / "timeseries.csv")
+    monkeypatch.setenv("WGPU_BACKEND", "vulkan")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    v = ViewerClient.spawn(headless=True, port=port, hide_welcome_screen=True,
+                           executable_path=str(Path(rerun_cli.__file__).parent / "rerun"))
+    try:
+        v.open(str(rrd))
+        for _ in range(300):
+            st = v.get_state()
+            if not st.loading and st.recordings and len(st.recordings[0].timelines) == 2:
+                break
+            time.sleep(0.1)
+        tl = {t.name: t for t in st.recordings[0].timelines}
+        assert set(tl) == {"time", "gait_pct"} and st.recordings[0].current_timeline == "time"
+        assert (tl["gait_pct"].start, tl["gait_pct"].end) == (0, N_POINTS - 1)
+        assert abs(tl["time"].end * 1e-9 - ts["time_s"].iloc[-1]) < 1e-6
+        views = {vw.name: vw for vw in st.views}
+        want = {"walk: lab": "/walk/world", "walk: trunk frame (the slide)": "/walk/world/trunk",
+                "u_m": "/walk/series", "Fp_x_N, Fp_y_N, Fp_z_N": "/walk/series",
+                "Mpack_x_Nm, Mpack_y_Nm, Mpack_z_Nm": "/walk/series"}
+        want |= {n: f"/cycles/{n.split()[0]}" for n in views if n.endswith("thick: mean ± SD")}
+        assert len(want) == 5 + 7 and all(views[n].origin == o and views[n].visible for n, o in want.items())
+        assert not [r for vw in st.views for r in vw.reports]
+        bad = [f"{e.level} {e.message}" for e in v.get_logs() if e.level in ("WARN", "ERROR")
+               and "Software rasterizer" not in e.message]
+        assert not bad, bad
+        shot = mpimg.imread(io.BytesIO(v.take_screenshot()), format="png")[..., :3]
+        red = (shot[..., 0] > 0.5) & (shot[..., 1] < 0.3) & (shot[..., 2] < 0.3)
+        assert shot.shape[0] > 500 and red.sum() > 2000
+    finally:
+        v.quit()
