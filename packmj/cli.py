@@ -176,7 +176,8 @@ def cmd_report(args) -> int:
 
 
 def cmd_replay(args) -> int:
-    from .replay import replay, summary_text, write_replay
+    from .replay import replay, replay_outputs, summary_text
+    from .response import write_all_atomic
 
     out = _output_dir(args.out)
     pack, mm = _replay_inputs(args)
@@ -185,20 +186,28 @@ def cmd_replay(args) -> int:
 
     with Progress(len(args.trials), "replay", quiet=args.quiet) as prog:
         res = replay(args.trials, pack, mm, grf=args.grf, engine=args.engine, sim_mode=args.sim, progress=prog)
+    if args.figures and not res.n_cycles:
+        raise PackmjError("--figures: no full gait cycle in the trials: the figures are over the gait cycle "
+                          "(nothing written)")
+    writers, paths = replay_outputs(res, out)
+    extra = []
+    if args.opensim:
+        from .opensim import external_loads_outputs
+
+        extra.append(external_loads_outputs(res, out, body=args.opensim_body))
+    if args.figures:
+        from .figures import figure_outputs
+
+        extra.append(figure_outputs(res, out))
+    if rrd is not None:
+        from .recording import recording_outputs
+
+        extra.append(recording_outputs(res, rrd))
+    for w, p in extra:
+        writers.update(w)
+        paths.update(p)
     with _NewDir(out):
-        paths = write_replay(res, out)
-        if rrd is not None:
-            from .recording import write_recording
-
-            paths["recording"] = write_recording(res, rrd)
-        if args.opensim:
-            from .opensim import write_external_loads
-
-            paths.update(write_external_loads(res, out, body=args.opensim_body))
-        if args.figures:
-            from .figures import paper_figures
-
-            paths.update(paper_figures(res, out))
+        write_all_atomic(writers)  # every output, or none
     print(summary_text(res))
     print(f"wrote {', '.join(str(p) for p in paths.values())}")
     return 0

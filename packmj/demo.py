@@ -89,7 +89,8 @@ def _virtual_lab(out: Path, gait: WalkingGait, pack, n_cycles: int) -> dict:
     from .markermap import load_marker_map
     from .recording import write_recording
     from .replay import replay, write_replay
-    from .report import P_DIFFERS, PRIMARY, write_report
+    from .discrepancy import MAIN_CHANNELS, P_DIFFERS
+    from .report import write_report
     from .synth import CoreTruth, SynthOptions, gait_source, synthesize, write_synth
 
     lab, rep = out / "virtual_lab", out / "replay"
@@ -103,7 +104,7 @@ def _virtual_lab(out: Path, gait: WalkingGait, pack, n_cycles: int) -> dict:
     paper_figures(res, rep)
     rrd = write_recording(res, rep / "demo_walk.rrd")
     html = write_report(rep)
-    differ = [ch for ch in PRIMARY if ch in res.gaps and res.gaps[ch].p_value < P_DIFFERS]
+    differ = [ch for ch in MAIN_CHANNELS if ch in res.gaps and res.gaps[ch].p_value < P_DIFFERS]
     print(f"  virtual lab: {res.n_cycles} measured gait cycles (pack markers, 0.5 mm noise) replayed against the "
           f"model: {'differs on ' + ', '.join(differ) if differ else 'no main channel differs beyond the cycle-to-cycle variability'}")
     return {"trial": str(files["c3d"]), "cycles": res.n_cycles, "differs": differ, "report": str(html),

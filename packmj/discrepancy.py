@@ -31,6 +31,17 @@ from .errors import PackmjError
 MIN_CYCLES = 5
 N_PERM = 4096
 N_HARMONICS = 10
+#: The main channels (the paper's: u, the pack force, the moment on the trunk) and the family-wise error rate
+#: over them with which a model is said to differ from the measurement (``packmj report``, the replay summary).
+MAIN_CHANNELS = ("u_m", "Fp_x_N", "Fp_y_N", "Fp_z_N", "Mpack_x_Nm", "Mpack_y_Nm", "Mpack_z_Nm")
+FAMILY_ALPHA = 0.05
+P_DIFFERS = FAMILY_ALPHA / len(MAIN_CHANNELS)
+
+
+def smallest_p(n_cycles: int) -> float:
+    """The smallest p the sign-flip test can give with n_cycles: 2 / 2^K with every pattern (a pattern and its
+    mirror give the same |t|), 1 / N_PERM with random ones."""
+    return 2.0 / 2 ** n_cycles if 2 ** n_cycles <= N_PERM else 1.0 / N_PERM
 
 
 @dataclass(frozen=True)

@@ -57,11 +57,9 @@ def condition_text(res) -> str:
     """One caption line: cycles, trials, speed, pack mass, phases."""
     speeds = []
     for r in res.trials:
-        v = r.trial.trunk.samples.vel_mps
-        t = r.trial.time_s
-        for c in r.cycles:
-            i = (t >= c.start_s) & (t <= c.end_s)
-            speeds.append(float(np.mean(np.hypot(v[i, 0], v[i, 2]))))
+        for c in r.cycles:  # the trunk CoM's net horizontal travel over the cycle / its duration
+            p0, p1 = r.trial.trunk.evaluate(np.array([c.start_s, c.end_s])).pos_m
+            speeds.append(float(np.hypot(p1[0] - p0[0], p1[2] - p0[2]) / c.duration_s))
     sp = (f"{np.mean(speeds):.2f} ± {np.std(speeds, ddof=1) if len(speeds) > 1 else 0.0:.2f} m/s" if speeds
           else "n/a")
     ph = res.phases or {}
@@ -160,21 +158,32 @@ def moment_figure(c: CycleCurves):
 
 def paper_figures(res, out_dir, *, name: str = "fig") -> dict:
     """Write DIR/<name>_displacement.{png,svg} and DIR/<name>_forces.{png,svg} for a ReplayResult (or CycleCurves)."""
-    import matplotlib.pyplot as plt
-
     from .response import write_all_atomic
+
+    writers, paths = figure_outputs(res, out_dir, name=name)
+    write_all_atomic(writers)
+    return paths
+
+
+def figure_outputs(res, out_dir, *, name: str = "fig") -> tuple[dict, dict]:
+    """({path: writer(tmp)}, {key: path}) of paper_figures: the figures are drawn now (into memory), written by
+    the writers, for an all-or-nothing write with other outputs."""
+    import io
+
+    import matplotlib.pyplot as plt
 
     out = Path(out_dir)
     figs = figure_objects(res if isinstance(res, CycleCurves) else curves_of(res))
     writers, paths = {}, {}
-    for key, f in figs.items():
-        for ext in ("png", "svg"):
-            p = out / f"{name}_{key}.{ext}"
-            writers[p] = (lambda f, ext: lambda tmp: _save(f, tmp, ext))(f, ext)
-            paths[f"{key}_{ext}"] = p
     try:
-        write_all_atomic(writers)
+        for key, f in figs.items():
+            for ext in ("png", "svg"):
+                buf = io.BytesIO()
+                _save(f, buf, ext)
+                p = out / f"{name}_{key}.{ext}"
+                writers[p] = (lambda data: lambda tmp: Path(tmp).write_bytes(data))(buf.getvalue())
+                paths[f"{key}_{ext}"] = p
     finally:
         for f in figs.values():
             plt.close(f)
-    return paths
+    return writers, paths

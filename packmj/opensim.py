@@ -94,6 +94,13 @@ def xml_text(mot_name: str, body: str = DEFAULT_BODY) -> str:
 
 def write_external_loads(res, out_dir, *, body: str = DEFAULT_BODY) -> dict:
     """For every trial of a ReplayResult: DIR/<stem>_pack_loads.mot and .xml (the simulated pack load)."""
+    writers, paths = external_loads_outputs(res, out_dir, body=body)
+    write_all_atomic(writers)
+    return paths
+
+
+def external_loads_outputs(res, out_dir, *, body: str = DEFAULT_BODY) -> tuple[dict, dict]:
+    """({path: writer(tmp)}, {key: path}) of write_external_loads, for an all-or-nothing write with others."""
     out = Path(out_dir)
     if not body or any(c in body for c in "<>&\"'"):
         raise PackmjError(f"--opensim-body {body!r}: expected an OpenSim body name")
@@ -108,8 +115,7 @@ def write_external_loads(res, out_dir, *, body: str = DEFAULT_BODY) -> dict:
         writers[mot] = (lambda t: lambda tmp: Path(tmp).write_text(t, encoding="utf-8"))(text_mot)
         writers[xml] = (lambda t: lambda tmp: Path(tmp).write_text(t, encoding="utf-8"))(text_xml)
         paths[f"{stem}_mot"], paths[f"{stem}_xml"] = mot, xml
-    write_all_atomic(writers)
-    return paths
+    return writers, paths
 
 
 def read_mot(path) -> tuple[dict, list[str], np.ndarray]:

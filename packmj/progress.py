@@ -1,12 +1,14 @@
 """Progress of long work on a terminal: one status line on stderr, rewritten in place; silent elsewhere.
 
-``Progress(total, what)`` is a callable taking a message (one step done). It draws a bar only when stderr is a
-terminal (not in CI, pipes or files) and not ``quiet``; the line is cleared when the work ends (``close`` or
-leaving the ``with`` block), so the command's own summary on stdout stays clean.
+``Progress(total, what)`` is a callable taking a message (one step done); ``status(message)`` says what the
+current step is doing without counting it. It draws a bar only when stderr is a terminal (not in pipes or files),
+the environment is not CI (``CI`` set, as CI services do) and not ``quiet``; the line is cleared when the work
+ends (``close`` or leaving the ``with`` block), so the command's own summary on stdout stays clean.
 """
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 
@@ -14,12 +16,20 @@ import time
 class Progress:
     def __init__(self, total: int | None, what: str, *, quiet: bool = False, stream=None):
         self.stream = stream if stream is not None else sys.stderr
-        self.enabled = not quiet and bool(getattr(self.stream, "isatty", lambda: False)())
+        self.enabled = (not quiet and not os.environ.get("CI")
+                        and bool(getattr(self.stream, "isatty", lambda: False)()))
         self.total, self.what, self.done, self.t0 = total, what, 0, time.monotonic()
         self._width = 0
 
     def __call__(self, message: str = "") -> None:
         self.done += 1
+        self._draw(message)
+
+    def status(self, message: str) -> None:
+        """Redraw with what the step under way is doing (not counted as done)."""
+        self._draw(message)
+
+    def _draw(self, message: str) -> None:
         if not self.enabled:
             return
         el = time.monotonic() - self.t0

@@ -17,7 +17,7 @@ What is recorded, per trial, under ``/<trial>`` (the trial's file name, made pat
     the trunk pose: the rigid-thorax model), ``world/markers/pack/measured`` and ``/model`` (the pack file's
     marker coordinates carried by the simulated pack pose). Measured markers are the filtered ones the analysis used.
 - ``<trial>/series/<channel>/sim`` and ``/meas``: every compared channel (``u_m``, ``Fp_*_N``, ``Mpack_*_Nm``, ...)
-  per sample, on ``time`` (seconds from the trial's first sample time, as timeseries.csv).
+  per sample, on ``time`` (seconds on the trial's own clock, as timeseries.csv's time_s).
 - ``cycles/<channel>/sim`` (and ``meas``): every gait cycle of every trial time-normalised, one series per cycle
   (named ``<trial> c<k>``), on the ``gait_pct`` timeline (0..100); ``cycles/<channel>/sim_ensemble`` (and
   ``meas_ensemble``): the mean, mean + SD and mean - SD over them, as cycles.csv.
@@ -65,11 +65,15 @@ def entity_name(name: str) -> str:
 
 
 def _trial_keys(res) -> list[str]:
-    keys, seen = [], {}
+    """One distinct entity name per trial: the file stem, made path-safe, with _2, _3, ... where it is taken."""
+    keys: list[str] = []
     for r in res.trials:
-        k = entity_name(Path(r.trial.name).stem)
-        seen[k] = seen.get(k, 0) + 1
-        keys.append(k if seen[k] == 1 else f"{k}_{seen[k]}")
+        base = k = entity_name(Path(r.trial.name).stem)
+        n = 1
+        while k in keys:
+            n += 1
+            k = f"{base}_{n}"
+        keys.append(k)
     return keys
 
 
@@ -163,12 +167,14 @@ def _log_trial(rec, rr, key: str, r, pack, boxes: dict) -> None:
 
 
 def _points(rec, rr, path, time, X, labels, color) -> None:
-    """(N, K, 3) positions as one Points3D per sample; NaN rows (unseen markers) dropped per sample."""
+    """(N, K, 3) positions as one Points3D per sample, each point with its label; unseen markers (NaN) are left
+    out of their sample, their labels with them."""
     n, k, _ = X.shape
     ok = np.isfinite(X).all(axis=2)
-    rec.log(path, rr.Points3D.from_fields(colors=[color], radii=0.008, labels=labels, show_labels=False), static=True)
+    lab = np.broadcast_to(np.array(labels, dtype=object), (n, k))[ok]
+    rec.log(path, rr.Points3D.from_fields(colors=[color], radii=0.008, show_labels=False), static=True)
     rec.send_columns(path, indexes=time,
-                     columns=rr.Points3D.columns(positions=X[ok]).partition(ok.sum(axis=1).tolist()))
+                     columns=rr.Points3D.columns(positions=X[ok], labels=list(lab)).partition(ok.sum(axis=1).tolist()))
 
 
 def _log_cycles(rec, rr, res, keys) -> list[str]:
@@ -207,11 +213,19 @@ def _log_cycles(rec, rr, res, keys) -> list[str]:
 
 def write_recording(res, path) -> Path:
     """Write a ReplayResult as a rerun recording FILE.rrd (with its blueprint), atomically; returns the path."""
+    from .response import write_all_atomic
+
+    writers, paths = recording_outputs(res, path)
+    write_all_atomic(writers)
+    return paths["recording"]
+
+
+def recording_outputs(res, path) -> tuple[dict, dict]:
+    """({path: writer(tmp)}, {"recording": path}) of write_recording, for an all-or-nothing write with others."""
     import rerun as rr
     import rerun.blueprint as rrb
 
     from .engine import visual_boxes
-    from .response import write_atomic
 
     path = Path(path)
     if path.suffix.lower() != ".rrd":
@@ -238,8 +252,7 @@ def write_recording(res, path) -> Path:
         rec.flush()
         rec.disconnect()
 
-    write_atomic(path, write)
-    return path
+    return {path: write}, {"recording": path}
 
 
 def read_summary(path) -> dict[str, int]:
@@ -250,8 +263,12 @@ def read_summary(path) -> dict[str, int]:
     p = Path(path)
     if not p.is_file():
         raise PackmjError(f"{p}: no such recording file")
+    import warnings
+
     try:
-        chunks = RrdReader(p).stream().to_chunks()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # rerun warns (several lines) on a file without footer, then reads on
+            chunks = RrdReader(p).stream().to_chunks()
     except Exception as e:  # rerun raises its own exception types for a foreign or truncated file
         raise PackmjError(f"{p}: not a rerun recording ({str(e).splitlines()[0] if str(e) else type(e).__name__})") \
             from None
@@ -277,4 +294,4 @@ def viewer_command(path, *, web: bool = False, program: str | None = None) -> li
     import sys
 
     cmd = shlex.split(program) if program else [sys.executable, "-m", "rerun_cli"]
-    return cmd + (["--web-viewer"] if web else []) + [str(path)]
+    return cmd + (["--web-viewer", "--bind", "127.0.0.1"] if web else []) + [str(path)]

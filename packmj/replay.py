@@ -202,8 +202,13 @@ def replay(paths, pack: Pack, mm: MarkerMap, *, grf=None, engine: str = "mujoco"
         seen[key] = p
     grf_of = pair_grf(paths, grf)
     results = []
+    status = getattr(progress, "status", None)
     for p, g in ((p, grf_of.get(p)) for p in paths):
+        if status:
+            status(f"{p.name}: reading and filtering")
         trial = load_trial(p, mm, pack=pack, grf=g)
+        if status:
+            status(f"{trial.name}: simulating, measuring the pack, steady state of the cycles")
         results.append(replay_trial(trial, pack, engine=engine, cycle_side=mm.cycle_side, sim_mode=sim_mode))
         if progress:
             progress(f"{trial.name}: {len(results[-1].cycles)} cycle(s)")
@@ -383,18 +388,24 @@ def summary_dict(res: ReplayResult) -> dict:
 
 
 def write_replay(res: ReplayResult, out_dir: str | Path) -> dict[str, Path]:
-    """DIR/timeseries.csv, DIR/cycles.csv, DIR/summary.json (each written atomically)."""
+    """DIR/timeseries.csv, DIR/cycles.csv, DIR/summary.json (all or nothing)."""
     out = Path(out_dir)
     if not out.is_dir():
         raise PackmjError(f"{out}: output folder does not exist")
+    writers, paths = replay_outputs(res, out)
+    write_all_atomic(writers)
+    return paths
+
+
+def replay_outputs(res: ReplayResult, out: Path) -> tuple[dict, dict]:
+    """({path: writer(tmp)}, {key: path}) of write_replay, for an all-or-nothing write with other outputs."""
     ts, cy, sm = timeseries_frame(res), cycles_frame(res), summary_dict(res)
     paths = {"timeseries": out / "timeseries.csv", "cycles": out / "cycles.csv", "summary": out / "summary.json"}
-    write_all_atomic({
+    return {
         paths["timeseries"]: lambda tmp: ts.to_csv(tmp, index=False, float_format="%.10g"),
         paths["cycles"]: lambda tmp: cy.to_csv(tmp, index=False, float_format="%.10g"),
         paths["summary"]: lambda tmp: Path(tmp).write_text(json.dumps(sm, indent=1), encoding="utf-8"),
-    })
-    return paths
+    }, paths
 
 
 def summary_text(res: ReplayResult) -> str:
@@ -421,7 +432,7 @@ def summary_text(res: ReplayResult) -> str:
     if res.metrics:
         lines.append(f"  {'channel':<12}{'sim mean':>10}{'meas mean':>11}{'RMSE':>10}{'nRMSE':>8}{'r':>7}")
         for ch, m in res.metrics.items():
-            lines.append(f"  {ch:<12}{np.mean(res.mean_sim[ch]):>10.4g}{np.mean(res.mean_meas[ch]):>11.4g}"
+            lines.append(f"  {ch:<12}{m['mean_sim']:>10.4g}{m['mean_meas']:>11.4g}"  # over the cycle, as summary.json
                          f"{m['rmse']:>10.3g}{m['nrmse']:>8.3f}{m['r']:>7.3f}")
     elif res.mean_sim:
         for ch in ("u_m", "Fp_y_N"):
@@ -429,8 +440,13 @@ def summary_text(res: ReplayResult) -> str:
             lines.append(f"  sim {ch} over the cycle: {a.min():.4g} .. {a.max():.4g} (mean {a.mean():.4g})")
     sig = [g for g in res.gaps.values() if g.significant]
     if res.gaps:
-        lines.append(f"  beyond cycle-to-cycle variability: {len(sig)} of {len(res.gaps)} channels"
-                     + (f" (e.g. {sig[0].evidence()})" if sig else ""))
+        from .discrepancy import MAIN_CHANNELS, P_DIFFERS
+
+        main = [ch for ch in MAIN_CHANNELS if ch in res.gaps and res.gaps[ch].p_value < P_DIFFERS]
+        lines.append(f"  beyond cycle-to-cycle variability: {len(sig)} of {len(res.gaps)} channels at p < 0.05 each"
+                     + (f" (e.g. {sig[0].evidence()})" if sig else "")
+                     + f"; main channels at a family-wise 5 % (p < {P_DIFFERS:.3g}, as packmj report): "
+                     + (", ".join(main) if main else "none"))
     for w in sm["warnings"][:MAX_WARNING_LINES]:
         lines.append(f"  warning: {w}")
     if len(sm["warnings"]) > MAX_WARNING_LINES:
@@ -450,6 +466,22 @@ def read_curves(out_dir) -> tuple[dict, cyc.CycleCurves]:
         raise PackmjError(f"{p}: cannot read the replay's cycle curves ({e})") from None
     if "gait_pct" not in df.columns:
         raise PackmjError(f"{p}: no gait_pct column; expected the cycles.csv packmj replay writes")
+    n = int(sm.get("cycles_total", 0) or 0) if isinstance(sm.get("cycles_total", 0), (int, float)) else -1
+    if n < 0:
+        raise PackmjError(f"{out / 'summary.json'}: cycles_total {sm.get('cycles_total')!r}; expected a count")
+    if n:
+        if len(df) != N_POINTS:
+            raise PackmjError(f"{p}: {len(df)} rows; expected {N_POINTS} (0..100 % of the gait cycle)")
+        need = [f"sim_{ch}_{st}" for ch in CHANNELS for st in ("mean", "sd")] + ["trunk_dy_m_mean", "trunk_dy_m_sd"]
+        if sm.get("mode") == "compare":
+            need += [f"meas_{ch}_{st}" for ch in CHANNELS for st in ("mean", "sd")]
+        missing = [c for c in need if c not in df.columns]
+        if missing:
+            raise PackmjError(f"{p}: no column {missing[0]} ({len(missing)} missing); expected the cycles.csv "
+                              "packmj replay writes")
+        bad = [c for c in need if not pd.api.types.is_numeric_dtype(df[c])]
+        if bad:
+            raise PackmjError(f"{p}: column {bad[0]} is not numeric")
     pick = (lambda kind, stat: {ch: df[f"{kind}_{ch}_{stat}"].to_numpy() for ch in CHANNELS
                                 if f"{kind}_{ch}_{stat}" in df.columns})
     dy = (df["trunk_dy_m_mean"].to_numpy(), df["trunk_dy_m_sd"].to_numpy()) if "trunk_dy_m_mean" in df.columns else ()

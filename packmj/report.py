@@ -26,16 +26,11 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
+from .discrepancy import FAMILY_ALPHA, MAIN_CHANNELS as PRIMARY, P_DIFFERS, smallest_p
 from .errors import PackmjError
 from .response import read_json_object
 
-#: The channels a newcomer looks at first (the paper's): the verdict is about these.
-PRIMARY = ("u_m", "Fp_x_N", "Fp_y_N", "Fp_z_N", "Mpack_x_Nm", "Mpack_y_Nm", "Mpack_z_Nm")
 REPORT_NAME = "report.html"
-#: Family-wise error rate of the verdict: a channel differs when its p (the discrepancy analysis' sign-flip test
-#: against the cycle-to-cycle variability) is below ALPHA / len(PRIMARY) (Bonferroni over the main channels).
-ALPHA = 0.05
-P_DIFFERS = ALPHA / len(PRIMARY)
 
 CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;
@@ -107,14 +102,17 @@ def _verdict(kind: str, text: str) -> str:
 
 
 # --------------------------------------------------------------------------------------------------- replay
-def _channel_label(ch: str) -> str:
-    from .discrepancy import display_unit
-
-    return f"{ch} ({display_unit(ch)[1]})"
-
-
 def _differs(g: dict | None) -> bool:
     return g is not None and g.get("p_value") is not None and g["p_value"] < P_DIFFERS
+
+
+def _measured_cycles(sm: dict) -> int:
+    return sum(len(t.get("cycles", [])) for t in sm.get("trials", []) if t.get("mode") == "compare")
+
+
+def _decisive(sm: dict) -> bool:
+    """Whether the test can reach the verdict's threshold with the measured cycles at all."""
+    return smallest_p(_measured_cycles(sm)) < P_DIFFERS
 
 
 def _replay_verdict(sm: dict) -> tuple[str, str]:
@@ -125,24 +123,36 @@ def _replay_verdict(sm: dict) -> tuple[str, str]:
     if not gaps:
         return "warn", (f"<b>Not tested.</b> {n} measured gait cycle(s): the test of the model against the "
                         "cycle-to-cycle variability needs at least 5. The curves and the error metrics are below.")
+    k = _measured_cycles(sm)
+    weak = [ch for ch in PRIMARY if ch in gaps and not _differs(gaps[ch]) and (gaps[ch].get("p_value") or 1) < 0.05]
+    weak_txt = (f" {', '.join(weak)} differ(s) at p &lt; 0.05 when tested alone (marked * in the table): weak "
+                "evidence; more cycles would tell." if weak else "")
+    if not _decisive(sm):
+        return "warn", (f"<b>Not decisive.</b> With {k} measured cycles the test cannot reach p &lt; {P_DIFFERS:.3g} "
+                        f"(its smallest p is {smallest_p(k):.3g}); record at least 9 gait cycles.{weak_txt} The "
+                        "curves and the error metrics are below.")
     bad = [ch for ch in PRIMARY if _differs(gaps.get(ch))]
     other = [ch for ch, g in gaps.items() if _differs(g) and ch not in PRIMARY]
-    k = sum(len(t.get("cycles", [])) for t in sm.get("trials", []) if t.get("mode") == "compare")  # in the test
-    p_min = 2.0 / 2 ** k if k <= 12 else 0.0   # all 2^k sign patterns: the identity and its mirror at least
-    if not bad and p_min >= P_DIFFERS:
-        return "warn", (f"<b>Not decisive.</b> With {k} measured cycles the test cannot reach p &lt; {P_DIFFERS:.3g} "
-                        f"(its smallest p is {p_min:.3g}); record at least 9 gait cycles. The curves and the error "
-                        "metrics are below.")
     if not bad and not other:
         return "good", (f"<b>The model agrees with the measurement.</b> Over {n} gait cycles, no channel differs "
-                        "from the measured one by more than the cycle-to-cycle variability explains.")
+                        f"from the measured one by more than the cycle-to-cycle variability explains.{weak_txt}")
     if not bad:
         return "warn", (f"<b>The model agrees on the pack's displacement, forces and moments</b> over {n} gait cycles; "
-                        f"it differs beyond the cycle-to-cycle variability only on {', '.join(other)}.")
+                        f"it differs beyond the cycle-to-cycle variability only on {', '.join(other)}.{weak_txt}")
     items = "".join(f"<li>{_e(gaps[ch]['evidence'])}</li>" for ch in bad)
     return "bad", (f"<b>The model does not agree with the measurement</b> on {len(bad)} of the {len(PRIMARY)} main "
                    f"channels over {n} gait cycles (differences beyond the cycle-to-cycle variability):<ul>{items}</ul>"
                    "<code>packmj discover</code> looks for the effect that is missing.")
+
+
+def _tag(g: dict | None, decisive: bool) -> str:
+    if g is None:
+        return "<span class='tag na'>not tested</span>"
+    if not decisive:
+        return "<span class='tag na'>not decisive</span>"
+    if _differs(g):
+        return "<span class='tag bad'>differs</span>"
+    return "<span class='tag good'>agrees</span>" + ("*" if (g.get("p_value") or 1) < 0.05 else "")
 
 
 def replay_section(folder: Path) -> str:
@@ -163,12 +173,12 @@ def replay_section(folder: Path) -> str:
         out.append("<h3>Over the gait cycle (mean ± SD; simulated red, measured blue)</h3><div class='figs'>"
                    + "".join(_img(_png(f), k) for k, f in figs.items()) + "</div>")
     gaps, metrics = sm.get("discrepancy") or {}, sm.get("metrics") or {}
+    decisive = _decisive(sm)
     if metrics:
         rows = []
         for ch, m in metrics.items():
             g = gaps.get(ch)
-            tag = ("<span class='tag na'>not tested</span>" if g is None else
-                   "<span class='tag bad'>differs</span>" if _differs(g) else "<span class='tag good'>agrees</span>")
+            tag = _tag(g, decisive)
             rows.append([f"<b>{_e(ch)}</b>" if ch in PRIMARY else _e(ch), tag, _num(m.get("mean_sim")),
                          _num(m.get("mean_meas")), _num(m.get("rmse"), 3), _num(m.get("nrmse"), 3), _num(m.get("r"), 3),
                          "–" if g is None else _num(g.get("p_value"), 2),
@@ -176,8 +186,10 @@ def replay_section(folder: Path) -> str:
         out.append("<h3>Agreement per channel</h3><p>Mean curves over the gait cycle: RMSE, RMSE normalised by the "
                    "measured curve's range (nRMSE) and Pearson r; the test asks whether the simulated-minus-measured "
                    "difference exceeds what the cycle-to-cycle variability explains (sign-flip test over whole cycles); "
-                   f"a channel differs at p &lt; {P_DIFFERS:.3g} ({ALPHA:g} over the {len(PRIMARY)} main channels, in "
-                   "bold). Units as the channel names (SI).</p>")
+                   f"a channel differs at p &lt; {P_DIFFERS:.3g} ({FAMILY_ALPHA:g} family-wise over the "
+                   f"{len(PRIMARY)} main channels, in bold). *: p &lt; 0.05 for the channel tested alone (the "
+                   "<code>significant</code> flag of summary.json), not below the family-wise threshold. Units as "
+                   "the channel names (SI).</p>")
         out.append(_table(["channel", "verdict", "sim mean", "meas mean", "RMSE", "nRMSE", "r", "p", "where"],
                           rows, left=(0, 1, 8)))
     elif curves.mean_sim:
@@ -280,20 +292,18 @@ def identify_section(path: Path, d: dict) -> str:
     held = [n for n, p in params.items() if p["held"]]
     free = [n for n, p in params.items() if not p["held"]]
     res = d.get("residuals") or []
-    w = ((d.get("info") or {}).get("weights") or {})
     rms = {k: [r[k] for r in res if isinstance(r.get(k), (int, float))] for k in ("rms_u_mm", "rms_F_N")}
     fit_txt = ""
-    if rms["rms_u_mm"] and w.get("u_sd_m"):
-        noise_u = 1e3 * float(np.mean(list(w["u_sd_m"].values())))
-        fit_txt = (f" Residual RMS per cycle: u {np.mean(rms['rms_u_mm']):.3g} mm against a within-trial cycle-to-cycle "
-                   f"variability of {noise_u:.3g} mm")
-        if rms["rms_F_N"] and w.get("F_sd_N"):
-            fit_txt += (f"; F {np.mean(rms['rms_F_N']):.3g} N against {np.mean(list(w['F_sd_N'].values())):.3g} N")
-        fit_txt += " (a ratio near 1: the model fits to the measurement's own scatter)."
-    kind = "good" if not poor else "warn"
+    if rms["rms_u_mm"]:
+        fit_txt = (f" Fit residual RMS per cycle (mean over {len(rms['rms_u_mm'])}): u {np.mean(rms['rms_u_mm']):.3g} mm"
+                   + (f", F {np.mean(rms['rms_F_N']):.3g} N" if rms["rms_F_N"] else "")
+                   + " (marker noise and model error together; compare with the replay's cycle-to-cycle variability).")
+    lack = [w for w in d.get("warnings") or [] if w.startswith("lack of fit")]
+    kind = "bad" if lack else "good" if not poor else "warn"
     text = (f"<b>{len(free) - len(poor)} of {len(free)} fitted parameters are determined</b> by these data"
             + (f"; poorly determined: {_e(', '.join(poor))}" if poor else "")
-            + (f"; held at the base pack's values: {_e(', '.join(held))}" if held else "") + "." + _e(fit_txt))
+            + (f"; held at the base pack's values: {_e(', '.join(held))}" if held else "") + "." + _e(fit_txt)
+            + (f" <b>But the law does not describe these data</b>: {_e(lack[0])}" if lack else ""))
     out = [f"<h2>Identification: {_e(d.get('method'))} (<code>{_e(path.name)}</code>)</h2>", _verdict(kind, text)]
     rows = []
     for n, p in params.items():
@@ -306,7 +316,9 @@ def identify_section(path: Path, d: dict) -> str:
                                              left=(0, 4, 5)))
     cmp = d.get("comparison")
     if isinstance(cmp, dict) and _is_fit_report(cmp):
-        out.append(f"<p>Cross-check by a second method, {_e(cmp['method'])}:</p>" + _table(
+        out.append(f"<p>Cross-check by a second method, {_e(cmp['method'])} (a difference of more than ~3 SD: the "
+                   "two methods disagree beyond their stated uncertainty, a sign of model error or of noise the SDs "
+                   "do not capture):</p>" + _table(
             ["parameter", "estimate", "SD", "unit", "difference / SD"],
             [[_e(n), _num(q["value"], 6), _num(q["sd"], 3), _e(q["unit"]),
               _num((q["value"] - params[n]["value"]) / q["sd"], 2) if n in params and q["sd"] else "–"]
@@ -380,9 +392,9 @@ def sections(folder) -> list[tuple[str, str]]:
         raise PackmjError(f"{folder}: not a folder; expected a replay, identify or discover output folder")
     out = []
     if (folder / "discovery.json").is_file():
-        out.append(("discover", discover_section(folder)))
+        out.append(("discover", _guarded(folder / "discovery.json", "discover", lambda: discover_section(folder))))
     if (folder / "summary.json").is_file() and (folder / "cycles.csv").is_file():
-        out.append(("replay", replay_section(folder)))
+        out.append(("replay", _guarded(folder / "summary.json", "replay", lambda: replay_section(folder))))
     for p in sorted(folder.glob("*.json")):
         if p.name in ("summary.json", "discovery.json"):
             continue
@@ -391,11 +403,22 @@ def sections(folder) -> list[tuple[str, str]]:
         except (OSError, ValueError):
             continue  # not every JSON in a folder is ours
         if _is_fit_report(d):
-            out.append(("identify", identify_section(p, d)))
+            out.append(("identify", _guarded(p, "identify", lambda: identify_section(p, d))))
     if not out:
         raise PackmjError(f"{folder}: no packmj output found; expected summary.json + cycles.csv (replay), "
                           "discovery.json (discover) or a PARAMS.json fit report (identify)")
     return out
+
+
+def _guarded(path: Path, kind: str, build) -> str:
+    """A section's HTML; a field of the wrong kind or missing in the file is a one-line PackmjError naming it."""
+    try:
+        return build()
+    except PackmjError:
+        raise
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError) as e:
+        what = f"missing field {e}" if isinstance(e, KeyError) else f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
+        raise PackmjError(f"{path}: unexpected content ({what}); expected the output packmj {kind} writes") from None
 
 
 def render(folder) -> str:

@@ -139,7 +139,7 @@ def write_all_atomic(writers: dict) -> None:
     """Write several files all-or-nothing: each ``writers[path](tmp_path)`` writes a temporary file beside its
     target; only when every one succeeded are they renamed onto the targets (created with the umask's mode).
     Any failure removes the temporaries and leaves the targets as they were."""
-    tmps = []
+    tmps, path = [], None
     try:
         for path, write in writers.items():
             path = Path(path)
@@ -156,7 +156,7 @@ def write_all_atomic(writers: dict) -> None:
             os.replace(tmp, path)
         tmps = []
     except OSError as e:
-        raise PackmjError(f"{e.filename or 'output'}: cannot write ({e.strerror})") from None
+        raise PackmjError(f"{path or e.filename or 'output'}: cannot write ({e.strerror or e})") from None
     finally:
         for tmp, _ in tmps:
             Path(tmp).unlink(missing_ok=True)

@@ -253,6 +253,8 @@ def test_cli_rig_simulate_and_identify(tmp_path, capsys):
     assert main(["report", str(tmp_path)]) == 0  # both fits' reports, each parameter with its unit
     html = (tmp_path / "report.html").read_text()
     assert html.count("<h2>Identification: rig harmonic balance") == 1 and "9 of 9 fitted parameters are determined" in html
+    lack = any(w.startswith("lack of fit") for w in rep["warnings"])
+    assert ("But the law does not describe these data" in html) == lack and ("verdict bad" in html) == lack
     assert "<td class='l'>N s^2/m^2</td>" in html and html.count("src='data:image/png;base64,") == 2
     assert "Cross-check by a second method, rig time-domain least squares" in html
 
@@ -266,7 +268,8 @@ def test_cli_identify_gait_and_bad_input(tmp_path, capsys):
     assert fitted.marker_labels == pm.load_pack(p["pack"]).marker_labels  # the pack file keeps its markers
     assert main(["report", str(tmp_path), "--out", str(tmp_path / "fit.html")]) == 0
     html = (tmp_path / "fit.html").read_text()
-    assert "<h2>Identification: gait (in vivo)" in html and "Residual RMS per cycle: u " in html
+    assert "<h2>Identification: gait (in vivo)" in html and "Fit residual RMS per cycle (mean over " in html
+    assert "cycle-to-cycle variability of" not in html  # the fit's weights are its residuals, not the variability
     capsys.readouterr()
     cases = [
         (["identify", "gait", str(W1 / "subject01_walk1_2p5s_current.trc"), "--pack", str(p["pack"]), "--out",

@@ -2,6 +2,8 @@
 
 import io
 
+import pytest
+
 from pathlib import Path
 
 from packmj.progress import Progress
@@ -14,6 +16,11 @@ class Tty(io.StringIO):
         return True
 
 
+@pytest.fixture(autouse=True)
+def not_ci(monkeypatch):
+    monkeypatch.delenv("CI", raising=False)
+
+
 def test_bar_on_a_terminal_is_drawn_and_cleared():
     s = Tty()
     with Progress(3, "replay", stream=s) as p:
@@ -24,12 +31,26 @@ def test_bar_on_a_terminal_is_drawn_and_cleared():
     assert out.endswith("\r") and out.split("\r")[-2].strip() == ""  # the last write clears the line
 
 
-def test_silent_off_a_terminal_and_when_quiet():
+def test_silent_off_a_terminal_and_when_quiet(monkeypatch):
     for stream, quiet in ((io.StringIO(), False), (Tty(), True)):
         with Progress(2, "discover", stream=stream, quiet=quiet) as p:
             p("a")
             p("b")
         assert stream.getvalue() == "" and p.done == 2
+    monkeypatch.setenv("CI", "true")  # a CI service's terminal
+    tty = Tty()
+    with Progress(2, "discover", stream=tty) as p:
+        p("a")
+    assert tty.getvalue() == ""
+
+
+def test_status_redraws_without_counting():
+    s = Tty()
+    with Progress(2, "replay", stream=s) as p:
+        p.status("walk.c3d: simulating")
+        assert p.done == 0 and "0/2" in s.getvalue() and "walk.c3d: simulating" in s.getvalue()
+        p("walk.c3d: 10 cycle(s)")
+    assert p.done == 1 and "1/2" in s.getvalue()
 
 
 def test_steady_state_search_reports_every_cycle():

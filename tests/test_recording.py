@@ -111,6 +111,100 @@ def test_recording_values_round_trip(lab):
     assert np.allclose(f[:, 1] / FORCE_SCALE_M_PER_N, ts["sim_Fp_y_N"], atol=1e-3)
 
 
+def test_model_markers_follow_the_measured_ones_and_the_arrows_sit_where_stated(lab):
+    """The stated model is the truth: the model's markers (rigid thorax; the pack file's markers on the simulated
+    pack) lie on the measured ones within the noise and the simulation's u error; the measured pack's recorded pose
+    gives the measured u; the reaction arrow starts on the trunk box's back face and is F_pack."""
+    from packmj.engine import visual_boxes
+    from packmj.recording import FORCE_SCALE_M_PER_N
+
+    paths, out, rrd = lab
+    ts = pd.read_csv(out / "timeseries.csv")
+    tab = chunks_of(rrd)
+    P = {k: column(tab[f"/walk/world/markers/{k}"], "Points3D:positions")
+         for k in ("trunk/measured", "trunk/model", "pack/measured", "pack/model")}
+    rms = {k: float(np.sqrt(np.mean(np.sum((P[f"{k}/model"] - P[f"{k}/measured"]) ** 2, axis=2))))
+           for k in ("trunk", "pack")}
+    assert rms["trunk"] < 1.0e-3 and rms["pack"] < 2.0e-3, rms                  # m; noise 0.5 mm
+    lab_ = {k: np.array(tab[f"/walk/world/markers/{k}"].column("Points3D:labels").to_pylist()[0])
+            for k in ("pack/measured", "pack/model")}
+    assert list(lab_["pack/measured"]) == list(lab_["pack/model"]) == list(pm.load_pack(paths["pack"]).marker_labels)
+    q = column(tab["/walk/world/measured_pack"], "Transform3D:translation")[:, 0]
+    Rt = Rotation.from_quat(column(tab["/walk/world/trunk"], "Transform3D:quaternion")[:, 0]).as_matrix()
+    pt = column(tab["/walk/world/trunk"], "Transform3D:translation")[:, 0]
+    r = np.einsum("nji,nj->ni", Rt, q - pt)                                      # measured pack CoM, trunk axes
+    pack = pm.load_pack(paths["pack"])
+    assert np.allclose(r[:, 1] - pack.d_m[1], ts["meas_u_m"], atol=2e-6)
+    tb = visual_boxes(pack)["trunk_box"]
+    o = column(tab["/walk/world/trunk/reaction"], "Arrows3D:origins")[:, 0]
+    v = column(tab["/walk/world/trunk/reaction"], "Arrows3D:vectors")[:, 0]
+    assert np.allclose(o[:, 0], tb.pos_m[0] - tb.half_size_m[0], atol=1e-7)
+    assert np.allclose(v / FORCE_SCALE_M_PER_N, ts[["sim_Fpack_x_N", "sim_Fpack_y_N", "sim_Fpack_z_N"]], atol=2e-3)
+    mf = column(tab["/walk/world/measured_pack/force"], "Arrows3D:vectors")[:, 0]
+    assert np.allclose(mf[:, 1] / FORCE_SCALE_M_PER_N, ts["meas_Fp_y_N"], atol=2e-3)
+
+
+def test_hidden_markers_keep_their_labels(tmp_path):
+    """Pack markers unseen for longer than a fillable gap are left out of their samples: the remaining points keep
+    their own labels (a label per point, not one list for every sample)."""
+    from packmj.markermap import load_marker_map
+    from packmj.recording import write_recording
+    from packmj.replay import replay
+
+    from dataclasses import replace
+
+    from packmj.mocap import read_c3d, write_c3d
+
+    trunk, events, start = gait_source(n_cycles=6)
+    st = synthesize(trunk, events, CoreTruth(pm.default_pack()), SynthOptions(noise_m=0.5e-3, seed=5),
+                    record_from_s=start)
+    p = write_synth(st, tmp_path, name="gappy")
+    mt = read_c3d(p["c3d"])
+    xyz = mt.xyz_m.copy()
+    xyz[150:180, mt.labels.index("PK2")] = np.nan                               # 0.3 s: not fillable
+    xyz[300:340, mt.labels.index("PK5")] = np.nan
+    write_c3d(p["c3d"], replace(mt, xyz_m=xyz))
+    res = replay([p["c3d"]], pm.load_pack(p["pack"]), load_marker_map(p["markers"]))
+    r = res.trials[0]
+    rrd = write_recording(res, tmp_path / "g.rrd")
+    t = chunks_of(rrd)["/gappy/world/markers/pack/measured"]
+    pos, labs = t.column("Points3D:positions").to_pylist(), t.column("Points3D:labels").to_pylist()
+    short = [j for j, x in enumerate(pos) if len(x) < len(r.trial.pack_labels)]
+    assert short, "the synthetic gaps should hide a pack marker somewhere"
+    assert len(short) == 70
+    for j in short[::7] + [0]:
+        for xyz, name in zip(pos[j], labs[j]):
+            assert np.allclose(xyz, r.trial.markers[name][j], atol=1e-6), (j, name)
+
+
+def test_recorded_pack_pose_with_lateral_slide_and_roll_is_mujocos(tmp_path):
+    """With the lateral_slide and pack_roll effects, the recorded pack pose in trunk axes is MuJoCo's own pack
+    body (xipos relative to the trunk, the engine's r_pack_m) and a rotation by phi about x_t."""
+    from dataclasses import replace
+
+    from packmj.effects import make_effect
+    from packmj.markermap import load_marker_map
+    from packmj.recording import write_recording
+    from packmj.replay import replay
+
+    trunk, events, start = gait_source(n_cycles=6)
+    st = synthesize(trunk, events, CoreTruth(pm.default_pack()), SynthOptions(noise_m=0.5e-3, seed=6),
+                    record_from_s=start)
+    p = write_synth(st, tmp_path, name="fx")
+    pack = replace(pm.load_pack(p["pack"]), effects=(
+        make_effect("lateral_slide", {"k_N_per_m": 3000.0, "c_Ns_per_m": 60.0}),
+        make_effect("pack_roll", {"k_Nm_per_rad": 150.0, "c_Nms_per_rad": 4.0})))
+    res = replay([p["c3d"]], pack, load_marker_map(p["markers"]), sim_mode="continuous")
+    sim = res.trials[0].sim
+    tab = chunks_of(write_recording(res, tmp_path / "fx.rrd"))["/fx/world/trunk/pack"]
+    r = column(tab, "Transform3D:translation")[:, 0]
+    q = column(tab, "Transform3D:quaternion")[:, 0]
+    assert np.max(np.abs(r - sim.info["r_pack_m"])) < 1e-6 and np.ptp(r[:, 2]) > 1e-3     # it does move sideways
+    phi = sim.extra["phi_roll_rad"]
+    R = Rotation.from_rotvec(np.c_[phi, 0 * phi, 0 * phi]).as_matrix()
+    assert np.max(np.abs(Rotation.from_quat(q).as_matrix() - R)) < 1e-6 and np.ptp(phi) > 1e-3
+
+
 def test_simulate_only_recording_has_no_measured_entities(tmp_path):
     rrd = tmp_path / "w1.rrd"
     assert main(["replay", str(W1 / "subject01_walk1_15s.trc"), "--grf", str(W1 / "subject01_walk1_grf_15s.mot"),
@@ -147,6 +241,17 @@ def test_bad_recording_arguments_are_refused(tmp_path, capsys, lab):
     assert junk.read_bytes() == b"not a recording at all"
     err = _fail(capsys, base + ["--out", str(tmp_path / "o"), "--rrd", str(tmp_path / "o" / "r.txt")])
     assert "r.txt" in err and not (tmp_path / "o").exists()
+    # an output that fails late leaves none of the others behind
+    w2 = ROOT.parent / "shared" / "data" / "gait" / "opensim_core_walking_c3d" / "walking2.c3d"
+    err = _fail(capsys, ["replay", str(w2), "--pack", str(ROOT / "models" / "default_pack.toml"), "--cycle-side",
+                         "right", "--figures", "--out", str(tmp_path / "w"), "--rrd", str(tmp_path / "w" / "w.rrd"),
+                         "--quiet"])
+    assert "no full gait cycle" in err and not (tmp_path / "w").exists()
+    (tmp_path / "ro").mkdir()
+    (tmp_path / "ro" / "keep.txt").write_text("x")
+    err = _fail(capsys, base + ["--out", str(tmp_path / "ro"), "--rrd", "/proc/packmj_test.rrd"])
+    assert "/proc/packmj_test.rrd: cannot write" in err
+    assert [q.name for q in (tmp_path / "ro").iterdir()] == ["keep.txt"]
 
 
 def test_recording_inside_the_new_output_folder(tmp_path, lab):

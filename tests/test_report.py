@@ -83,6 +83,7 @@ def test_verdict_says_whether_the_model_agrees(folders, capsys):
     assert re.search(r"<li>u_m: measured (above|below) simulated", bad)   # the evidence, in words
     few = report_of(folders["few"], capsys)
     assert "Not decisive" in few and "smallest p is 0.0078" in few     # 8 cycles: 2/2^8 > 0.05/7
+    assert "tag good" not in few and few.count("not decisive</span>") == 15  # no channel tagged as agreeing
     assert "Prediction only" in sim and "agree" not in sim.split("Prediction only")[1].split("</div>")[0]
 
 
@@ -147,3 +148,20 @@ def test_bad_report_input_is_refused(tmp_path, capsys, folders):
     assert ".html" in fail(["report", str(folders["good"]), "--out", str(tmp_path / "r.txt")])
     assert "does not exist" in fail(["report", str(folders["good"]), "--out", str(tmp_path / "x" / "r.html")])
     assert not list(empty.iterdir())
+    # a replay folder whose files were cut or edited: one line naming the file, no report
+    import shutil
+
+    for name, edit, expect in (
+            ("rows", lambda d: (d / "cycles.csv").write_text("\n".join((d / "cycles.csv").read_text().splitlines()[:3])),
+             "cycles.csv: 2 rows; expected 101"),
+            ("cols", lambda d: (d / "cycles.csv").write_text(
+                "\n".join(",".join(x.split(",")[:5]) for x in (d / "cycles.csv").read_text().splitlines())),
+             "cycles.csv: no column"),
+            ("type", lambda d: (d / "summary.json").write_text(json.dumps(
+                {**json.loads((d / "summary.json").read_text()), "metrics": {"u_m": "x"}})),
+             "summary.json: unexpected content")):
+        d = tmp_path / name
+        shutil.copytree(folders["bad"], d)
+        (d / "report.html").unlink(missing_ok=True)
+        edit(d)
+        assert expect in fail(["report", str(d)]) and not (d / "report.html").exists()
