@@ -19,6 +19,15 @@ def _output_path(path: str) -> Path:
     return p
 
 
+def _not_inputs(outputs, inputs) -> None:
+    """Refuse to write over any input file (the same file under another name included)."""
+    ins = {Path(p).resolve(): p for p in inputs if p}
+    for o in outputs:
+        q = Path(o).resolve()
+        if q in ins:
+            raise PackmjError(f"{o}: would overwrite the input {ins[q]}; choose another output name or folder")
+
+
 def cmd_simulate(args) -> int:
     from .pack import load_pack
     from .response import write_response_csv
@@ -26,6 +35,7 @@ def cmd_simulate(args) -> int:
     from .trunk import read_trunk_table
 
     out = _output_path(args.out)
+    _not_inputs([out], [args.trunk_table, args.pack])
     pack = load_pack(args.pack)
     trunk = read_trunk_table(args.trunk_table, periodic=args.steady_state)
     from .progress import Progress
@@ -206,6 +216,7 @@ def cmd_replay(args) -> int:
     for w, p in extra:
         writers.update(w)
         paths.update(p)
+    _not_inputs(writers, [*args.trials, args.pack, args.markers, *(args.grf or [])])
     with _NewDir(out):
         write_all_atomic(writers)  # every output, or none
     print(summary_text(res))
@@ -251,6 +262,9 @@ def cmd_synth(args) -> int:
     from .trial import load_trial
 
     out = _output_dir(args.out)
+    _not_inputs([out / f"{args.name}.c3d", *(out / f for f in ("markers.toml", "pack.toml", "truth.csv", "synth.json",
+                                                                "truth_pack.toml"))],
+                [args.pack, args.trunk, args.markers, args.grf])
     pack = load_pack(args.pack)
     _finite("--noise-mm", args.noise_mm, 0.0, 50.0, "a marker noise SD of 0-50 mm")
     _finite("--rate", args.rate, 20.0, 2000.0, "a marker rate of 20-2000 Hz")

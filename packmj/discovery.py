@@ -539,7 +539,8 @@ def paired_p(d: np.ndarray, n_perm: int = N_PERM, seed: int = 0) -> float:
 
     signs = _sign_patterns(len(d), n_perm, seed)
     null = signs @ d / len(d)
-    return float(np.mean(null >= d.mean() - 1e-15))
+    # the unflipped pattern is in the null: p >= 1 / patterns; the tolerance (relative) keeps it there in rounding
+    return float(np.mean(null >= d.mean() - 1e-9 * float(np.max(np.abs(d)))))
 
 
 def nrmse_of(held: list[dict]) -> dict:

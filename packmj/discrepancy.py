@@ -92,13 +92,17 @@ class ChannelGap:
         parts = []
         for c in sorted(self.clusters, key=lambda c: -abs(c.peak_residual))[:3]:
             sign = "above" if c.peak_residual > 0 else "below"
+            peak = f"{abs(c.peak_residual) * scale:.3g} {unit}"
+            if c.end_pct - c.start_pct >= 99.0:  # an offset: the phase is the peak's, not the region's
+                parts.append(f"measured {sign} simulated throughout the cycle, by up to {peak} (at {c.peak_pct:.0f} %, "
+                             f"{c.phase})")
+                continue
             where = (f"{c.start_pct:.0f} %" if c.end_pct - c.start_pct < 1.5
                      else f"{c.start_pct:.0f}-{c.end_pct:.0f} %")
-            parts.append(f"measured {sign} simulated by up to {abs(c.peak_residual) * scale:.3g} {unit} at {where} "
-                         f"of the cycle ({c.phase})")
+            parts.append(f"measured {sign} simulated by up to {peak} at {where} of the cycle (peak in {c.phase})")
         harm = [h for h in self.harmonics if h.significant]
         text = f"{self.channel}: " + ("; ".join(parts) if parts else "a difference")
-        text += f" (p = {self.p_value:.3f}, {self.n_cycles} cycles)"
+        text += f" (p = {self.p_value:.2g}, {self.n_cycles} cycles)"
         if harm:
             text += "; in stride harmonic(s) " + ", ".join(f"{h.k} ({h.amp_residual * scale:.3g} {unit})" for h in harm)
         return text

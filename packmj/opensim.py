@@ -26,7 +26,7 @@ from scipy.spatial.transform import Rotation
 
 from .errors import PackmjError
 from .kinematics import axis_vector, lab_to_paper
-from .response import write_all_atomic
+from .response import distinct_names, write_all_atomic
 
 FORCE_ID, POINT_ID, TORQUE_ID = "pack_force_v", "pack_force_p", "pack_torque_"
 COLUMNS = ("time",) + tuple(f"{FORCE_ID}{a}" for a in "xyz") + tuple(f"{POINT_ID}{a}" for a in "xyz") + \
@@ -105,10 +105,8 @@ def external_loads_outputs(res, out_dir, *, body: str = DEFAULT_BODY) -> tuple[d
     if not body or any(c in body for c in "<>&\"'"):
         raise PackmjError(f"--opensim-body {body!r}: expected an OpenSim body name")
     writers, paths = {}, {}
-    stems = [r.trial.path.stem for r in res.trials]
-    for r in res.trials:
-        stem = r.trial.path.stem if stems.count(r.trial.path.stem) == 1 else \
-            f"{r.trial.path.parent.name}_{r.trial.path.stem}"
+    # the same file name from two folders, or walk.trc and walk.c3d: walk, walk_2, ...
+    for r, stem in zip(res.trials, distinct_names([r.trial.path.stem for r in res.trials])):
         mot, xml = out / f"{stem}_pack_loads.mot", out / f"{stem}_pack_loads.xml"
         load = pack_load(r.trial, res.pack, r.sim)
         text_mot, text_xml = mot_text(load, mot.stem), xml_text(mot.name, body)

@@ -66,15 +66,9 @@ def entity_name(name: str) -> str:
 
 def _trial_keys(res) -> list[str]:
     """One distinct entity name per trial: the file stem, made path-safe, with _2, _3, ... where it is taken."""
-    keys: list[str] = []
-    for r in res.trials:
-        base = k = entity_name(Path(r.trial.name).stem)
-        n = 1
-        while k in keys:
-            n += 1
-            k = f"{base}_{n}"
-        keys.append(k)
-    return keys
+    from .response import distinct_names
+
+    return distinct_names([entity_name(Path(r.trial.name).stem) for r in res.trials])
 
 
 def _blueprint(rrb, keys: list[str], channels: list[str]):

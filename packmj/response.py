@@ -115,6 +115,19 @@ def _umask_mode() -> int:
     return 0o666 & ~mask
 
 
+def distinct_names(names) -> list[str]:
+    """Output names, one per input, in order: each name as given, a repeat as name_2, name_3, ... (never a name
+    already taken), so that two trials never write over each other."""
+    out: list[str] = []
+    for base in names:
+        name, n = base, 1
+        while name in out:
+            n += 1
+            name = f"{base}_{n}"
+        out.append(name)
+    return out
+
+
 def read_json_object(p: Path) -> dict:
     """A JSON object from a file; a missing or malformed file is a PackmjError naming it."""
     import json

@@ -217,3 +217,16 @@ def test_seed_scenario_stiff_rig_tissue_is_discovered(tmp_path):
     assert r["params"]["tissue_compliance.k_N_per_m"] == pytest.approx(ex.TISSUE["k_N_per_m"], rel=0.15)
     assert r["params"]["tissue_compliance.c_Ns_per_m"] == pytest.approx(ex.TISSUE["c_Ns_per_m"], rel=0.35)
     assert r["high_before"] > 1.25 and 0.9 < r["high_after"] < 1.1, r
+
+
+def test_paired_p_counts_the_unflipped_pattern():
+    """The observed sign pattern belongs to the null: a difference of the same sign in all 12 cycles gives the
+    test's floor, 1/4096, never 0, whatever the scale and rounding of the losses."""
+    from packmj.discovery import paired_p
+
+    rng = np.random.default_rng(0)
+    for scale in (1e-9, 1.0, 3e7):
+        for _ in range(200):
+            d = scale * rng.uniform(0.1, 1.0, 12)
+            assert paired_p(d) == pytest.approx(1 / 4096)
+    assert paired_p(-np.ones(12)) == 1.0

@@ -1,11 +1,15 @@
 """Bad input: one-line error naming the problem, exit code 2, no output file. Good input round-trips."""
 
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 import pytest
 
 import packmj as pm
 from packmj.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
 
 PACK_TOML = """
 [pack]
@@ -208,3 +212,48 @@ def test_non_finite_results_name_column_and_sample():
     with pytest.raises(pm.PackmjError, match="Fp_N is not finite at sample 2"):
         check_finite({"u_m": np.zeros(4), "Fp_N": np.array([[0, 0, 0], [0, 0, 0], [0, np.inf, 0], [0, 0, 0]])},
                      "engine")
+
+
+def test_outputs_never_overwrite_inputs(files, capsys):
+    """simulate, synth and replay refuse an output that is one of their inputs (one line, exit 2), and leave the
+    input as it was."""
+    import shutil
+
+    tmp, tp, pp, _ = files
+    before = tp.read_bytes()
+    err = run_cli(capsys, "simulate", str(tp), "--pack", str(pp), "--out", str(tp))[2]
+    assert "would overwrite the input" in err and tp.read_bytes() == before
+    lab = tmp / "lab"
+    lab.mkdir()
+    assert main(["synth", "--pack", str(pp), "--out", str(lab), "--cycles", "4"]) == 0
+    stated = (lab / "pack.toml").read_bytes()
+    err = run_cli(capsys, "synth", "--pack", str(lab / "pack.toml"), "--out", str(lab))[2]
+    assert "pack.toml: would overwrite the input" in err and (lab / "pack.toml").read_bytes() == stated
+    # replay --opensim into the trial's own folder, whose GRF file is named as the load file would be
+    w1 = ROOT.parent / "shared" / "data" / "gait" / "opensim_gait2354_subject01_walk1"
+    shutil.copy(w1 / "subject01_walk1_15s.trc", tmp / "w.trc")
+    shutil.copy(w1 / "subject01_walk1_grf_15s.mot", tmp / "w_pack_loads.mot")
+    grf = (tmp / "w_pack_loads.mot").read_bytes()
+    code, _, err = run_cli(capsys, "replay", tmp / "w.trc", "--grf", tmp / "w_pack_loads.mot", "--pack", pp,
+                           "--markers", ROOT / "examples" / "markers_opensim_gait2354.toml", "--out", tmp, "--opensim",
+                           "--quiet")
+    assert code == 2 and "w_pack_loads.mot: would overwrite the input" in err and err.count("\n") == 1
+    assert (tmp / "w_pack_loads.mot").read_bytes() == grf and not (tmp / "summary.json").exists()
+
+
+def test_same_named_trials_get_distinct_outputs(tmp_path):
+    """Two trials called trial.c3d (two folders): two OpenSim load pairs and two recording entities."""
+    from packmj.recording import read_summary
+
+    for d, seed in (("a", "1"), ("b", "2")):
+        assert main(["synth", "--pack", str(ROOT / "models" / "default_pack.toml"), "--out", str(tmp_path / d),
+                     "--cycles", "4", "--seed", seed]) == 0
+    out = tmp_path / "out"
+    assert main(["replay", str(tmp_path / "a" / "trial.c3d"), str(tmp_path / "b" / "trial.c3d"), "--pack",
+                 str(tmp_path / "a" / "pack.toml"), "--markers", str(tmp_path / "a" / "markers.toml"), "--out",
+                 str(out), "--opensim", "--rrd", str(out / "r.rrd"), "--quiet"]) == 0
+    assert sorted(p.name for p in out.glob("*_pack_loads.*")) == [
+        "trial_2_pack_loads.mot", "trial_2_pack_loads.xml", "trial_pack_loads.mot", "trial_pack_loads.xml"]
+    assert (out / "trial_pack_loads.mot").read_text() != (out / "trial_2_pack_loads.mot").read_text()
+    rows = read_summary(out / "r.rrd")
+    assert "/trial/world/trunk" in rows and "/trial_2/world/trunk" in rows
