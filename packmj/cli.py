@@ -186,16 +186,26 @@ def cmd_report(args) -> int:
 
 
 def cmd_replay(args) -> int:
-    from .replay import replay, replay_outputs, summary_text
-    from .response import write_all_atomic
+    from .replay import replay
 
     out = _output_dir(args.out)
     pack, mm = _replay_inputs(args)
     rrd = _rrd_path(args.rrd, out) if args.rrd else None
     from .progress import Progress
 
-    with Progress(len(args.trials), "replay", quiet=args.quiet) as prog:
+    prog = Progress(len(args.trials), "replay", quiet=args.quiet)
+    try:
         res = replay(args.trials, pack, mm, grf=args.grf, engine=args.engine, sim_mode=args.sim, progress=prog)
+        prog.status("writing the outputs")
+        return _write_replay_outputs(args, res, out, rrd, prog)
+    finally:
+        prog.close()
+
+
+def _write_replay_outputs(args, res, out: Path, rrd: Path | None, prog) -> int:
+    from .replay import replay_outputs, summary_text
+    from .response import write_all_atomic
+
     if args.figures and not res.n_cycles:
         raise PackmjError("--figures: no full gait cycle in the trials: the figures are over the gait cycle "
                           "(nothing written)")
@@ -208,10 +218,12 @@ def cmd_replay(args) -> int:
     if args.figures:
         from .figures import figure_outputs
 
+        prog.status("drawing the figures")
         extra.append(figure_outputs(res, out))
     if rrd is not None:
         from .recording import recording_outputs
 
+        prog.status("recording for rerun")
         extra.append(recording_outputs(res, rrd))
     for w, p in extra:
         writers.update(w)
@@ -219,8 +231,15 @@ def cmd_replay(args) -> int:
     _not_inputs(writers, [*args.trials, args.pack, args.markers, *(args.grf or [])])
     with _NewDir(out):
         write_all_atomic(writers)  # every output, or none
+    prog.close()
     print(summary_text(res))
     print(f"wrote {', '.join(str(p) for p in paths.values())}")
+    written = {Path(p).resolve() for p in writers}
+    stale = sorted(q.name for pat in ("report.html", "fig_*.png", "fig_*.svg", "*_pack_loads.mot", "*_pack_loads.xml",
+                                      "*.rrd") for q in out.glob(pat) if q.resolve() not in written)
+    if stale:
+        print(f"note: {out} also holds {', '.join(stale)} from an earlier run, not from this one"
+              + (f" (packmj report {out} writes the report anew)" if "report.html" in stale else ""))
     return 0
 
 
@@ -244,10 +263,12 @@ def cmd_discover(args) -> int:
     print(f"packmj discover: {d.n_cycles} cycles from {len(d.trials)} trial(s): {d.effect}"
           + (f" (effects in order: {', '.join(d.effects)})" if d.effects else ""))
     print(f"  {d.evidence}")
-    ch = max(js["gap_before"], key=lambda k: js["gap_before"][k] or 0.0)
+    first = (js["steps"][0]["gaps"] if js["steps"] else {})
+    sig = [k for k in js["gap_before"] if first.get(k, {}).get("significant")] or list(js["gap_before"])
+    ch = max(sig, key=lambda k: js["gap_before"][k] or 0.0)  # the largest of the gaps beyond the variability
     print("  held-out nRMSE before -> after: " + ", ".join(
         f"{k} {js['gap_before'][k]:.3f} -> {js['gap_after'][k]:.3f}" for k in js["gap_before"]
-        if js["gap_before"][k] is not None and js["gap_after"][k] is not None) + f" (largest gap: {ch})")
+        if js["gap_before"][k] is not None and js["gap_after"][k] is not None) + f" (largest significant gap: {ch})")
     print(f"wrote {', '.join(str(p) for p in paths.values())}")
     return 0
 

@@ -847,7 +847,8 @@ def write_discovery(d: Discovery, out_dir, *, inputs=()) -> dict:
 
 
 def plot_curves(d: Discovery, path) -> None:
-    """Mean +- SD over the cycle, measured (blue) vs simulated held-out (red), before (top) and after (bottom)."""
+    """Mean +- SD over the cycle, measured (blue) vs simulated held-out (red), before (left) and after (right),
+    one channel per row."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -856,9 +857,9 @@ def plot_curves(d: Discovery, path) -> None:
     from .discrepancy import display_unit
 
     pct = np.linspace(0, 100, N_POINTS)
-    fig, axs = plt.subplots(2, len(CHANNELS), figsize=(3.2 * len(CHANNELS), 5.6), sharex=True, squeeze=False)
-    for row, (fit, label) in enumerate(((d.before, "before"), (d.after, "after: " + (", ".join(d.effects) or d.effect)))):
-        for col, ch in enumerate(CHANNELS):
+    fig, axs = plt.subplots(len(CHANNELS), 2, figsize=(9.0, 2.1 * len(CHANNELS)), sharex=True, squeeze=False)
+    for col, (fit, label) in enumerate(((d.before, "before"), (d.after, "after: " + (", ".join(d.effects) or d.effect)))):
+        for row, ch in enumerate(CHANNELS):
             ax = axs[row, col]
             s, m = _stack(fit.heldout_preds, ch)
             sc, unit = display_unit(ch)
@@ -866,11 +867,11 @@ def plot_curves(d: Discovery, path) -> None:
                 mu, sd = arr.mean(axis=0) * sc, arr.std(axis=0, ddof=1) * sc
                 ax.plot(pct, mu, color=colr, lw=1.5, label=lab)
                 ax.fill_between(pct, mu - sd, mu + sd, color=colr, alpha=0.2, lw=0)
-            ax.set_title(f"{ch} ({label})", fontsize=8)
-            ax.set_ylabel(unit, fontsize=8)
-            ax.tick_params(labelsize=7)
-            if row == 1:
-                ax.set_xlabel("gait cycle (%)", fontsize=8)
+            ax.set_title(f"{ch} ({label})", fontsize=9)
+            ax.set_ylabel(unit, fontsize=9)
+            ax.tick_params(labelsize=8)
+            if row == len(CHANNELS) - 1:
+                ax.set_xlabel("gait cycle (%)", fontsize=9)
     axs[0, 0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, format="png", dpi=110)

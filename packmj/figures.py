@@ -60,8 +60,8 @@ def condition_text(res) -> str:
         for c in r.cycles:  # the trunk CoM's net horizontal travel over the cycle / its duration
             p0, p1 = r.trial.trunk.evaluate(np.array([c.start_s, c.end_s])).pos_m
             speeds.append(float(np.hypot(p1[0] - p0[0], p1[2] - p0[2]) / c.duration_s))
-    sp = (f"{np.mean(speeds):.2f} ± {np.std(speeds, ddof=1) if len(speeds) > 1 else 0.0:.2f} m/s" if speeds
-          else "n/a")
+    sp = ("n/a" if not speeds else f"{speeds[0]:.2f} m/s (one cycle)" if len(speeds) == 1
+          else f"{np.mean(speeds):.2f} ± {np.std(speeds, ddof=1):.2f} m/s")
     ph = res.phases or {}
     st, ds = ph.get("stance_pct"), [s for s in (ph.get("double_support_pct") or []) if s]
     phase = (f"stance 0-{st[1]:.0f} %, swing {st[1]:.0f}-100 %" if st else "no toe-off events") + \

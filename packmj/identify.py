@@ -45,6 +45,8 @@ from .rig import MAX_ACCEL_G, RigData
 
 #: Relative SD above which a parameter is reported as poorly determined (10 % at 3 SD).
 POOR_REL_SD = 0.1 / 3.0
+#: |c1| above this fraction of the pack mass is reported as implausible (the default pack: 0.8 kg of 11.5 kg).
+C1_PLAUSIBLE_FRACTION = 0.5
 #: Typical magnitude of each parameter (for scaling only).
 THETA_SCALE = np.array([5e3, 1e4, 1e5, 100.0, 30.0, 5.0, 1.0, 0.05, 1e-3])
 #: Bounds that keep a suspension valid (a1 > 0; a3, b1, b3, c2, c3 >= 0); a2, b2, c1 free (checked after).
@@ -437,6 +439,11 @@ def _finish(method, theta, cov, held, base_pack, diag, source) -> FitResult:
         pack = None
     if diag["poorly_determined"]:
         warnings.append("poorly determined (3 SD > 10 % of the estimate): " + ", ".join(diag["poorly_determined"]))
+    c1, m = float(theta[6]), base_pack.mass_kg
+    if not held[6] and abs(c1) > C1_PLAUSIBLE_FRACTION * m:
+        warnings.append(f"implausible: c1 = {c1:.3g} kg is {100 * abs(c1) / m:.0f} % of the {m:g} kg pack (a "
+                        "suspension's inertial coupling is a small part of the pack's mass); the law may be absorbing "
+                        "an effect it lacks (packmj discover looks for one)")
     return FitResult(method=method, theta=theta, cov=cov, held=held, pack=pack, diagnosis=diag, warnings=warnings)
 
 

@@ -16,8 +16,8 @@ import time
 class Progress:
     def __init__(self, total: int | None, what: str, *, quiet: bool = False, stream=None):
         self.stream = stream if stream is not None else sys.stderr
-        self.enabled = (not quiet and not os.environ.get("CI")
-                        and bool(getattr(self.stream, "isatty", lambda: False)()))
+        in_ci = os.environ.get("CI", "").strip().lower() not in ("", "0", "false", "no")
+        self.enabled = not quiet and not in_ci and bool(getattr(self.stream, "isatty", lambda: False)())
         self.total, self.what, self.done, self.t0 = total, what, 0, time.monotonic()
         self._width = 0
 
@@ -39,7 +39,10 @@ class Progress:
             head = f"{self.what} [{bar:<20}] {k}/{self.total}"
         else:
             head = f"{self.what} {self.done}"
-        line = f"{head} {el:5.1f} s  {message}"[:120]
+        import shutil
+
+        width = max(20, shutil.get_terminal_size((120, 24)).columns - 1)  # a longer line would wrap, not redraw
+        line = f"{head} {el:5.1f} s  {message}"[:width]
         self.stream.write("\r" + line.ljust(self._width))
         self.stream.flush()
         self._width = len(line)

@@ -212,6 +212,8 @@ def replay(paths, pack: Pack, mm: MarkerMap, *, grf=None, engine: str = "mujoco"
         results.append(replay_trial(trial, pack, engine=engine, cycle_side=mm.cycle_side, sim_mode=sim_mode))
         if progress:
             progress(f"{trial.name}: {len(results[-1].cycles)} cycle(s)")
+    if status:
+        status("ensemble over the cycles, test against the cycle-to-cycle variability")
     return ensemble(results, pack, engine=engine, cycle_side=mm.cycle_side, sim_mode=sim_mode)
 
 

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .discrepancy import FAMILY_ALPHA, MAIN_CHANNELS as PRIMARY, P_DIFFERS, smallest_p
+from .discrepancy import FAMILY_ALPHA, MAIN_CHANNELS as PRIMARY, P_DIFFERS, display_unit, smallest_p
 from .errors import PackmjError
 from .response import read_json_object
 
@@ -125,11 +125,16 @@ def _replay_verdict(sm: dict) -> tuple[str, str]:
                         "cycle-to-cycle variability needs at least 5. The curves and the error metrics are below.")
     k = _measured_cycles(sm)
     weak = [ch for ch in PRIMARY if ch in gaps and not _differs(gaps[ch]) and (gaps[ch].get("p_value") or 1) < 0.05]
-    weak_txt = (f" {', '.join(weak)} differ(s) at p &lt; 0.05 when tested alone (marked * in the table): weak "
-                "evidence; more cycles would tell." if weak else "")
+    chance = 1.0 - (1.0 - FAMILY_ALPHA) ** len(PRIMARY)
+    weak_txt = (f" ({', '.join(weak)} reach(es) p &lt; 0.05 when tested alone, marked * in the table: with "
+                f"{len(PRIMARY)} channels that happens by chance in about {100 * chance:.0f} % of comparisons with a "
+                "correct model.)" if weak else "")
     if not _decisive(sm):
+        floor = [ch for ch in PRIMARY if ch in gaps and (gaps[ch].get("p_value") or 1) <= smallest_p(k) + 1e-12]
+        at_floor = (f" {', '.join(floor)} differ(s) in the same direction in every cycle (p at the test's floor): "
+                    "a likely real difference that more cycles would confirm." if floor else "")
         return "warn", (f"<b>Not decisive.</b> With {k} measured cycles the test cannot reach p &lt; {P_DIFFERS:.3g} "
-                        f"(its smallest p is {smallest_p(k):.3g}); record at least 9 gait cycles.{weak_txt} The "
+                        f"(its smallest p is {smallest_p(k):.3g}); record at least 9 gait cycles.{at_floor} The "
                         "curves and the error metrics are below.")
     bad = [ch for ch in PRIMARY if _differs(gaps.get(ch))]
     other = [ch for ch, g in gaps.items() if _differs(g) and ch not in PRIMARY]
@@ -143,6 +148,11 @@ def _replay_verdict(sm: dict) -> tuple[str, str]:
     return "bad", (f"<b>The model does not agree with the measurement</b> on {len(bad)} of the {len(PRIMARY)} main "
                    f"channels over {n} gait cycles (differences beyond the cycle-to-cycle variability):<ul>{items}</ul>"
                    "<code>packmj discover</code> looks for the effect that is missing.")
+
+
+def _scaled(m: dict, key: str, scale: float):
+    v = m.get(key)
+    return None if not isinstance(v, (int, float)) else v * scale
 
 
 def _tag(g: dict | None, decisive: bool) -> str:
@@ -165,13 +175,18 @@ def replay_section(folder: Path) -> str:
     if sm.get("condition"):
         out.append(f"<p class='meta'>{_e(sm['condition'])}</p>")
     out.append(f"<p>Pack file <code>{_e(sm.get('pack'))}</code>, engine {_e(sm.get('engine'))}, simulated cycles: "
-               f"{_e(sm.get('sim_mode'))}; gait cycle = {_e(sm.get('cycle_side'))} heel strike to heel strike; "
-               f"{_e(sm.get('phases_text', ''))}.</p>")
+               f"{_e(sm.get('sim_mode'))}; gait cycle = {_e(sm.get('cycle_side'))} heel strike to heel strike"
+               + (f"; {_e(sm['phases_text'])}" if sm.get("phases_text") else "") + ".</p>")
     if curves.n_cycles and curves.mean_sim:
         figs = figure_objects(curves)
         figs["moments"] = moment_figure(curves)
-        out.append("<h3>Over the gait cycle (mean ± SD; simulated red, measured blue)</h3><div class='figs'>"
+        what = ("mean ± SD" if curves.n_cycles > 1 else "one cycle: no SD") + "; simulated red" + \
+            (", measured blue" if curves.mean_meas else "")
+        out.append(f"<h3>Over the gait cycle ({what})</h3><div class='figs'>"
                    + "".join(_img(_png(f), k) for k, f in figs.items()) + "</div>")
+    elif not curves.n_cycles:
+        out.append("<p><b>No full gait cycle</b> in these trials, so nothing is shown over the gait cycle; the "
+                   "warnings below say why (and whether the other side has cycles: <code>--cycle-side</code>).</p>")
     gaps, metrics = sm.get("discrepancy") or {}, sm.get("metrics") or {}
     decisive = _decisive(sm)
     if metrics:
@@ -179,19 +194,23 @@ def replay_section(folder: Path) -> str:
         for ch, m in metrics.items():
             g = gaps.get(ch)
             tag = _tag(g, decisive)
-            rows.append([f"<b>{_e(ch)}</b>" if ch in PRIMARY else _e(ch), tag, _num(m.get("mean_sim")),
-                         _num(m.get("mean_meas")), _num(m.get("rmse"), 3), _num(m.get("nrmse"), 3), _num(m.get("r"), 3),
-                         "–" if g is None else _num(g.get("p_value"), 2),
+            sc, unit = display_unit(ch)
+            rows.append([f"<b>{_e(ch)}</b>" if ch in PRIMARY else _e(ch), tag, _e(unit), _num(_scaled(m, "mean_sim", sc)),
+                         _num(_scaled(m, "mean_meas", sc)), _num(_scaled(m, "rmse", sc), 3), _num(m.get("nrmse"), 3),
+                         _num(m.get("r"), 3), "–" if g is None else _num(g.get("p_value"), 2),
                          _e(g["evidence"]) if _differs(g) else ""])
         out.append("<h3>Agreement per channel</h3><p>Mean curves over the gait cycle: RMSE, RMSE normalised by the "
                    "measured curve's range (nRMSE) and Pearson r; the test asks whether the simulated-minus-measured "
                    "difference exceeds what the cycle-to-cycle variability explains (sign-flip test over whole cycles); "
                    f"a channel differs at p &lt; {P_DIFFERS:.3g} ({FAMILY_ALPHA:g} family-wise over the "
                    f"{len(PRIMARY)} main channels, in bold). *: p &lt; 0.05 for the channel tested alone (the "
-                   "<code>significant</code> flag of summary.json), not below the family-wise threshold. Units as "
-                   "the channel names (SI).</p>")
-        out.append(_table(["channel", "verdict", "sim mean", "meas mean", "RMSE", "nRMSE", "r", "p", "where"],
-                          rows, left=(0, 1, 8)))
+                   "<code>significant</code> flag of summary.json), not below the family-wise threshold. Channels: "
+                   "u the pack's displacement along the back and its derivatives; F_p, M_p the bearer's force and "
+                   "moment on the pack (pack axes, at the pack CoM); F_pack, M_pack the pack's force and moment on "
+                   "the trunk (trunk axes, about the trunk CoM; F_pack = −F_p while the pack does not rotate); "
+                   "x normal to the back, y along it, z lateral.</p>")
+        out.append(_table(["channel", "verdict", "unit", "sim mean", "meas mean", "RMSE", "nRMSE", "r", "p", "where"],
+                          rows, left=(0, 1, 2, 9)))
     elif curves.mean_sim:
         rows = [[_e(ch), _num(np.min(curves.mean_sim[ch])), _num(np.max(curves.mean_sim[ch])),
                  _num(np.mean(curves.mean_sim[ch]))] for ch in PRIMARY if ch in curves.mean_sim]
@@ -252,8 +271,20 @@ def discover_section(folder: Path) -> str:
            f"<p class='meta'>{_num(d.get('cycles'))} gait cycles from {_e(', '.join(d.get('trials') or []))}; "
            f"{_num((d.get('method') or {}).get('folds'))}-fold cross-validation by whole cycles.</p>"]
     gb, ga = d.get("gap_before") or {}, d.get("gap_after") or {}
-    out.append("<h3>Held-out gap before and after (nRMSE of the mean curve)</h3>"
-               + _table(["channel", "before", "after"], [[_e(ch), _num(gb.get(ch), 3), _num(ga.get(ch), 3)] for ch in gb]))
+    first, last = (steps[0]["gaps"] if steps else {}), (steps[-1]["gaps"] if steps else {})
+
+    def beyond(g):
+        return "–" if not g else "<span class='tag bad'>yes</span>" if g.get("significant") else "no"
+
+    out.append("<h3>Held-out gap before and after</h3><p>nRMSE: the RMS difference of the mean held-out simulated "
+               "curve from the mean measured one, over the measured curve's range. A channel whose gap is not beyond "
+               "the cycle-to-cycle variability keeps its nRMSE after (it is the noise of the mean, not something to "
+               "explain).</p>"
+               + _table(["channel", "nRMSE before", "beyond variability before", "nRMSE after",
+                         "beyond variability after"],
+                        [[_e(ch), _num(gb.get(ch), 3), beyond(first.get(ch)), _num(ga.get(ch), 3),
+                          beyond(last.get(ch)) if steps and steps[-1].get("winner") is None else "–"] for ch in gb],
+                        left=(0, 2, 4)))
     png = folder / "discovery_curves.png"
     if png.is_file():
         out.append(_img(png.read_bytes(), "mean ± SD over the gait cycle, before and after"))
@@ -297,13 +328,13 @@ def identify_section(path: Path, d: dict) -> str:
     if rms["rms_u_mm"]:
         fit_txt = (f" Fit residual RMS per cycle (mean over {len(rms['rms_u_mm'])}): u {np.mean(rms['rms_u_mm']):.3g} mm"
                    + (f", F {np.mean(rms['rms_F_N']):.3g} N" if rms["rms_F_N"] else "")
-                   + " (marker noise and model error together; compare with the replay's cycle-to-cycle variability).")
-    lack = [w for w in d.get("warnings") or [] if w.startswith("lack of fit")]
+                   + " (marker noise and model error together).")
+    lack = [w for w in d.get("warnings") or [] if w.startswith(("lack of fit", "implausible"))]
     kind = "bad" if lack else "good" if not poor else "warn"
     text = (f"<b>{len(free) - len(poor)} of {len(free)} fitted parameters are determined</b> by these data"
             + (f"; poorly determined: {_e(', '.join(poor))}" if poor else "")
             + (f"; held at the base pack's values: {_e(', '.join(held))}" if held else "") + "." + _e(fit_txt)
-            + (f" <b>But the law does not describe these data</b>: {_e(lack[0])}" if lack else ""))
+            + "".join(f" <b>But the law does not describe these data</b>: {_e(w)}." for w in lack))
     out = [f"<h2>Identification: {_e(d.get('method'))} (<code>{_e(path.name)}</code>)</h2>", _verdict(kind, text)]
     rows = []
     for n, p in params.items():
@@ -324,13 +355,17 @@ def identify_section(path: Path, d: dict) -> str:
               _num((q["value"] - params[n]["value"]) / q["sd"], 2) if n in params and q["sd"] else "–"]
              for n, q in cmp["parameters"].items()], left=(0, 3)))
     diag = d.get("diagnosis") or {}
-    if diag.get("weakest_directions"):
-        out.append("<p>Weakest parameter combinations (scaled, relative singular value): "
-                   + "; ".join(_e(f"{wd['singular_value']:.2g}: " + " ".join(f"{v:+.2f} {k}" for k, v in
-                                                                            wd["combination"].items()))
-                               for wd in diag["weakest_directions"][:3])
-                   + (f". Condition number {_num(diag.get('condition_number'), 3)}." if "condition_number" in diag
-                      else ".") + "</p>")
+    weak = [wd for wd in diag.get("weakest_directions") or [] if wd["singular_value"] < 0.999][:2]
+    if weak:
+        out.append("<p>The data pin some combinations of parameters down less than others. Weakest combinations "
+                   "(parameters scaled by their estimates; their sensitivity relative to the best-determined "
+                   "combination, 1): "
+                   + "; ".join(_e(f"{wd['singular_value']:.2g} for " + " ".join(f"{v:+.2f} {k}" for k, v in
+                                                                                wd["combination"].items()))
+                               for wd in weak)
+                   + (f". Condition number {_num(diag.get('condition_number'), 3)} (their ratio: near 1 all "
+                      "combinations are equally well determined, large means some are nearly unidentifiable)."
+                      if "condition_number" in diag else ".") + "</p>")
     figs = _identify_figures(d)
     if figs:
         out.append("<div class='figs'>" + "".join(_img(p, k) for k, p in figs.items()) + "</div>")

@@ -285,3 +285,30 @@ def test_cli_identify_gait_and_bad_input(tmp_path, capsys):
         err = capsys.readouterr().err.strip()
         assert err.startswith("packmj: error:") and expect in err and "\n" not in err, (args, err)
         assert not (tmp_path / "x.toml").exists() and not (tmp_path / "r.csv").exists()
+
+
+def test_a_law_absorbing_a_missing_preload_is_called_implausible(tmp_path, capsys):
+    """The truth has a 25 N strap preload the stated law lacks: the gait fit absorbs it into a1 and an inertial
+    coupling c1 of most of the pack's mass. identify says that is implausible, and the report's verdict is red."""
+    from dataclasses import replace as _replace
+
+    from packmj.effects import make_effect
+
+    truth = _replace(pm.default_pack(), effects=(make_effect("strap_preload", {"F0_N": 25.0}),))
+    _, p = _trial(tmp_path, 4, 1.6, 2.0, truth=CoreTruth(truth), n_cycles=8)
+    out = tmp_path / "fit" / "p.toml"
+    out.parent.mkdir()
+    assert main(["identify", "gait", str(p["c3d"]), "--pack", str(p["pack"]), "--markers", str(p["markers"]),
+                 "--out", str(out), "--quiet"]) == 0
+    rep = json.loads(out.with_suffix(".json").read_text())
+    c1 = rep["parameters"]["c1"]["value"]
+    assert c1 > 0.5 * truth.mass_kg and any(w.startswith("implausible: c1") for w in rep["warnings"])
+    assert main(["report", str(out.parent)]) == 0
+    html = (out.parent / "report.html").read_text()
+    assert "verdict bad" in html and "But the law does not describe these data</b>: implausible: c1" in html
+    # the correct law on the same walking: plausible
+    _, q = _trial(tmp_path, 5, 1.6, 2.0, n_cycles=8)
+    good = tmp_path / "good.toml"
+    assert main(["identify", "gait", str(q["c3d"]), "--pack", str(q["pack"]), "--markers", str(q["markers"]),
+                 "--out", str(good), "--quiet"]) == 0
+    assert not any(w.startswith("implausible") for w in json.loads(good.with_suffix(".json").read_text())["warnings"])

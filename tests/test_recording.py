@@ -254,12 +254,16 @@ def test_bad_recording_arguments_are_refused(tmp_path, capsys, lab):
     assert [q.name for q in (tmp_path / "ro").iterdir()] == ["keep.txt"]
 
 
-def test_recording_inside_the_new_output_folder(tmp_path, lab):
+def test_recording_inside_the_new_output_folder(tmp_path, lab, capsys):
     paths = lab[0]
     out = tmp_path / "new"
     assert main(["replay", str(paths["c3d"]), "--pack", str(paths["pack"]), "--markers", str(paths["markers"]),
                  "--out", str(out), "--rrd", str(out / "walk.rrd"), "--quiet"]) == 0
     assert "/walk/world/trunk" in read_summary(out / "walk.rrd")
+    # replayed again into the same folder without --rrd: the earlier recording is named as not from this run
+    assert main(["replay", str(paths["c3d"]), "--pack", str(paths["pack"]), "--markers", str(paths["markers"]),
+                 "--out", str(out), "--quiet"]) == 0
+    assert f"note: {out} also holds walk.rrd from an earlier run" in capsys.readouterr().out
 
 
 def test_view_without_a_display_says_what_to_do(capsys, monkeypatch, lab):

@@ -92,6 +92,9 @@ def test_report_tables_carry_metrics_parameters_and_warnings(folders, capsys):
     sm = json.loads((folders["bad"] / "summary.json").read_text())
     m = sm["metrics"]["Fp_y_N"]
     assert f"{m['nrmse']:.3g}" in text and f"{m['rmse']:.3g}" in text
+    u_sim_mm = f"{1e3 * sm['metrics']['u_m']['mean_sim']:.4g}"              # u in mm, as the figures and verdict
+    assert re.search(r"<b>u_m</b></td><td class='l'><span[^<]+</span></td><td class='l'>mm</td><td>"
+                     + re.escape(u_sim_mm) + "</td>", text)
     for name, unit in (("mass_kg", "kg"), ("a1", "N/m"), ("b2", "N s^2/m^2"), ("c3", "kg s^4/m^2"), ("d_x_m", "m")):
         assert re.search(rf"<td class='l'>{re.escape(name)}</td><td>[^<]+</td><td class='l'>{re.escape(unit)}</td>",
                          text), name
