@@ -19,15 +19,6 @@ def _output_path(path: str) -> Path:
     return p
 
 
-def _not_inputs(outputs, inputs) -> None:
-    """Refuse to write over any input file (the same file under another name included)."""
-    ins = {Path(p).resolve(): p for p in inputs if p}
-    for o in outputs:
-        q = Path(o).resolve()
-        if q in ins:
-            raise PackmjError(f"{o}: would overwrite the input {ins[q]}; choose another output name or folder")
-
-
 def cmd_simulate(args) -> int:
     from .pack import load_pack
     from .response import write_response_csv
@@ -35,7 +26,9 @@ def cmd_simulate(args) -> int:
     from .trunk import read_trunk_table
 
     out = _output_path(args.out)
-    _not_inputs([out], [args.trunk_table, args.pack])
+    from .response import check_not_inputs
+
+    check_not_inputs([out], [args.trunk_table, args.pack])
     pack = load_pack(args.pack)
     trunk = read_trunk_table(args.trunk_table, periodic=args.steady_state)
     from .progress import Progress
@@ -204,7 +197,7 @@ def cmd_replay(args) -> int:
 
 def _write_replay_outputs(args, res, out: Path, rrd: Path | None, prog) -> int:
     from .replay import replay_outputs, summary_text
-    from .response import write_all_atomic
+    from .response import check_not_inputs, write_all_atomic
 
     if args.figures and not res.n_cycles:
         raise PackmjError("--figures: no full gait cycle in the trials: the figures are over the gait cycle "
@@ -228,7 +221,7 @@ def _write_replay_outputs(args, res, out: Path, rrd: Path | None, prog) -> int:
     for w, p in extra:
         writers.update(w)
         paths.update(p)
-    _not_inputs(writers, [*args.trials, args.pack, args.markers, *(args.grf or [])])
+    check_not_inputs(writers, [*args.trials, args.pack, args.markers, *(args.grf or [])])
     with _NewDir(out):
         write_all_atomic(writers)  # every output, or none
     prog.close()
@@ -283,9 +276,10 @@ def cmd_synth(args) -> int:
     from .trial import load_trial
 
     out = _output_dir(args.out)
-    _not_inputs([out / f"{args.name}.c3d", *(out / f for f in ("markers.toml", "pack.toml", "truth.csv", "synth.json",
-                                                                "truth_pack.toml"))],
-                [args.pack, args.trunk, args.markers, args.grf])
+    from .response import check_not_inputs
+    from .synth import synth_paths
+
+    check_not_inputs(synth_paths(out, args.name).values(), [args.pack, args.trunk, args.markers, args.grf])
     pack = load_pack(args.pack)
     _finite("--noise-mm", args.noise_mm, 0.0, 50.0, "a marker noise SD of 0-50 mm")
     _finite("--rate", args.rate, 20.0, 2000.0, "a marker rate of 20-2000 Hz")

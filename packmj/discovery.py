@@ -49,7 +49,7 @@ from .effects import CATALOGUE, make_effect
 from .errors import PackmjError
 from .measured import measure_pack
 from .pack import Pack, pack_to_toml
-from .response import json_safe, write_all_atomic
+from .response import check_not_inputs, json_safe, write_all_atomic
 
 #: Channels compared (simulate-output names; z_lateral_m: pack CoM along z_t relative to d; phi_roll_rad: the
 #: pack's rotation about x_t relative to the trunk).
@@ -831,10 +831,7 @@ def write_discovery(d: Discovery, out_dir, *, inputs=()) -> dict:
         raise PackmjError(f"{out}: output folder does not exist")
     paths = {"json": out / "discovery.json", "md": out / "discovery.md", "png": out / "discovery_curves.png",
              "pack": out / "pack_discovered.toml"}
-    ins = {Path(p).resolve() for p in inputs}
-    for p in paths.values():
-        if p.resolve() in ins:
-            raise PackmjError(f"{p}: would overwrite an input; choose another --out folder")
+    check_not_inputs(paths.values(), inputs)
     js = d.to_json()
     header = (f"packmj discover: {d.effect} ({', '.join(d.effects) or 'no effect added'}); evidence in discovery.md")
     write_all_atomic({

@@ -115,40 +115,33 @@ def figure_objects(c: CycleCurves) -> dict:
     fig.tight_layout(rect=(0, 0, 1, 0.95))
     figs["displacement"] = fig
     # forces in the pack coordinate system
-    fig, axs = plt.subplots(3, 1, figsize=(6.4, 8.4), sharex=True)
-    for ax, (ch, title) in zip(axs, (("Fp_y_N", "(a) longitudinal pack force F_py"),
-                                     ("Fp_x_N", "(b) normal pack force F_px"), ("Fp_z_N", "(c) lateral pack force F_pz"))):
-        _shade(ax, ph)
-        _curve(ax, c.mean_sim[ch], c.sd_sim[ch], RED, "simulated")
-        if ch in c.mean_meas:
-            _curve(ax, c.mean_meas[ch], c.sd_meas[ch], BLUE, "measured")
-        ax.set_ylabel("N")
-        ax.set_title(title, loc="left", fontsize=9)
-    _legend(axs[0])
-    axs[-1].set_xlabel("gait cycle (%)")
-    fig.suptitle(cap, fontsize=8, wrap=True)
-    fig.tight_layout(rect=(0, 0, 1, 0.96))
-    figs["forces"] = fig
+    figs["forces"] = _channel_panels(c, (("Fp_y_N", "(a) longitudinal pack force F_py"),
+                                         ("Fp_x_N", "(b) normal pack force F_px"),
+                                         ("Fp_z_N", "(c) lateral pack force F_pz")), "N")
     return figs
 
 
 def moment_figure(c: CycleCurves):
     """The pack's moment on the trunk about the trunk CoM, M_pack x, y, z (trunk axes), as the force figure."""
+    return _channel_panels(c, tuple((f"Mpack_{a}_Nm", f"({'abc'[i]}) pack moment on the trunk M_pack,{a} (trunk axes)")
+                                    for i, a in enumerate("xyz")), "N m")
+
+
+def _channel_panels(c: CycleCurves, panels, ylabel: str):
+    """One panel per (channel, title): simulated and measured mean +- SD over the shaded gait cycle."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axs = plt.subplots(3, 1, figsize=(6.4, 8.4), sharex=True)
-    for ax, ax_name in zip(axs, "xyz"):
-        ch = f"Mpack_{ax_name}_Nm"
+    fig, axs = plt.subplots(len(panels), 1, figsize=(6.4, 2.8 * len(panels)), sharex=True)
+    for ax, (ch, title) in zip(axs, panels):
         _shade(ax, c.phases or {})
         _curve(ax, c.mean_sim[ch], c.sd_sim[ch], RED, "simulated")
         if ch in c.mean_meas:
             _curve(ax, c.mean_meas[ch], c.sd_meas[ch], BLUE, "measured")
-        ax.set_ylabel("N m")
-        ax.set_title(f"({'abc'['xyz'.index(ax_name)]}) pack moment on the trunk M_pack,{ax_name} (trunk axes)",
-                     loc="left", fontsize=9)
+        ax.set_ylabel(ylabel)
+        ax.set_title(title, loc="left", fontsize=9)
     _legend(axs[0])
     axs[-1].set_xlabel("gait cycle (%)")
     fig.suptitle(c.caption, fontsize=8, wrap=True)

@@ -1023,16 +1023,13 @@ def write_fit(fit: FitResult, out_toml, *, comparison: FitResult | None = None, 
     from pathlib import Path
 
     from .pack import pack_to_toml
-    from .response import json_safe, write_all_atomic
+    from .response import check_not_inputs, json_safe, write_all_atomic
 
     out = Path(out_toml)
     if out.suffix.lower() != ".toml":
         raise PackmjError(f"{out}: the identified pack is written as PARAMS.toml (with PARAMS.json and PARAMS.txt "
                           "beside it); expected a .toml name")
-    for p in inputs:
-        for q in (out, out.with_suffix(".json"), out.with_suffix(".txt")):
-            if Path(p).resolve() == q.resolve():
-                raise PackmjError(f"{q}: would overwrite the input {p}; choose another --out")
+    check_not_inputs((out, out.with_suffix(".json"), out.with_suffix(".txt")), inputs)
     if fit.pack is None:
         raise PackmjError(f"{out}: not written: {fit.warnings[0]}")
     rep = fit.report()

@@ -240,9 +240,14 @@ def _param_table(rows: list[dict]) -> str:
 
 
 # ------------------------------------------------------------------------------------------------- discover
-def discover_section(folder: Path) -> str:
+def _params_text(params: dict) -> str:
+    """{"effect.key_unit": value} -> "key_unit = value unit, ..." (the unit read from the key)."""
     from .effects import unit_of
 
+    return ", ".join(f"{k.split('.', 1)[-1]} = {_num(v, 4)} {unit_of(k)}".rstrip() for k, v in params.items())
+
+
+def discover_section(folder: Path) -> str:
     d = read_json_object(folder / "discovery.json")
     steps = d.get("steps") or []
     before = [ch for ch, g in (steps[0]["gaps"] if steps else {}).items() if g.get("significant")]
@@ -250,7 +255,7 @@ def discover_section(folder: Path) -> str:
         if steps and steps[-1].get("winner") is None else []
     effect, effects = d.get("effect"), d.get("effects") or []
     params = d.get("params") or {}
-    ptxt = ", ".join(f"{k.split('.', 1)[-1]} = {_num(v, 4)} {unit_of(k)}".rstrip() for k, v in params.items())
+    ptxt = _params_text(params)
     if effect == "none":
         kind, text = "good", ("<b>No effect is missing.</b> The stated model already agrees with the measurement "
                               "within the cycle-to-cycle variability.")
@@ -297,8 +302,7 @@ def discover_section(folder: Path) -> str:
                 continue
             rows.append([_e(r["effect"]), _num(r.get("explained"), 3), _num(r.get("p_value"), 2),
                          _num(r.get("delta_bic"), 4),
-                         _e(", ".join(f"{k2.split('.', 1)[-1]} = {_num(v, 4)} {unit_of(k2)}".rstrip()
-                                      for k2, v in (r.get("params") or {}).items()))])
+                         _e(_params_text(r.get("params") or {}))])
         if rows:
             out.append(_table(["candidate", "explains (fraction of the gap)", "p", "ΔBIC", "parameters"], rows,
                               left=(0, 4)))

@@ -115,6 +115,15 @@ def _umask_mode() -> int:
     return 0o666 & ~mask
 
 
+def check_not_inputs(outputs, inputs) -> None:
+    """Refuse to write over any input file (the same file under another name included): a PackmjError naming both."""
+    ins = {Path(p).resolve(): p for p in inputs if p}
+    for o in outputs:
+        q = Path(o).resolve()
+        if q in ins:
+            raise PackmjError(f"{o}: would overwrite the input {ins[q]}; choose another output name or folder")
+
+
 def distinct_names(names) -> list[str]:
     """Output names, one per input, in order: each name as given, a repeat as name_2, name_3, ... (never a name
     already taken), so that two trials never write over each other."""

@@ -255,6 +255,13 @@ def truth_frame(st: SynthTrial) -> pd.DataFrame:
     return df
 
 
+def synth_paths(out: Path, name: str = "trial") -> dict[str, Path]:
+    """The files write_synth may write into folder ``out`` (truth_pack only for a truth with effects)."""
+    out = Path(out)
+    return {"c3d": out / f"{name}.c3d", "markers": out / "markers.toml", "pack": out / "pack.toml",
+            "truth": out / "truth.csv", "info": out / "synth.json", "truth_pack": out / "truth_pack.toml"}
+
+
 def write_synth(st: SynthTrial, out_dir: str | Path, *, name: str = "trial") -> dict[str, Path]:
     """Write DIR/<name>.c3d, DIR/markers.toml, DIR/pack.toml, DIR/truth.csv, DIR/synth.json; returns the paths.
 
@@ -263,8 +270,8 @@ def write_synth(st: SynthTrial, out_dir: str | Path, *, name: str = "trial") -> 
     out = Path(out_dir)
     if not out.is_dir():
         raise PackmjError(f"{out}: output folder does not exist")
-    paths = {"c3d": out / f"{name}.c3d", "markers": out / "markers.toml", "pack": out / "pack.toml",
-             "truth": out / "truth.csv", "info": out / "synth.json"}
+    paths = synth_paths(out, name)
+    truth_pack = paths.pop("truth_pack")
     header = ("virtual-lab truth pack (packmj synth): pack markers in [pack.markers], pack frame, rel. pack CoM")
     df = truth_frame(st)
     info = {"rate_hz": st.markers.rate_hz, "frames": int(len(st.markers.time_s)), "labels": list(st.markers.labels),
@@ -272,7 +279,7 @@ def write_synth(st: SynthTrial, out_dir: str | Path, *, name: str = "trial") -> 
             "missing_samples": int(np.isnan(st.markers.xyz_m[..., 0]).sum())}
     writers = {}
     if st.pack.effects:
-        paths["truth_pack"] = out / "truth_pack.toml"
+        paths["truth_pack"] = truth_pack
         writers[paths["truth_pack"]] = lambda tmp: Path(tmp).write_text(
             pack_to_toml(st.pack, "virtual-lab truth: the stated pack plus the hidden [effects]"), encoding="utf-8")
     write_all_atomic({
