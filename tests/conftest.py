@@ -37,3 +37,22 @@ def pack3d():
 @pytest.fixture(scope="session")
 def trunk3d():
     return multisine_trunk()
+
+
+# ------------------------------------------------------------------------------------- real data (../shared)
+def pytest_configure(config):
+    config.addinivalue_line("markers", "shared: needs ../shared beside the clone (skipped, saying why, without it)")
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    """A test skipped for want of real data (tests/datafiles.py) must be marked ``shared``: CI runs the unmarked
+    tests without ../shared and only the marked ones with it, so an unmarked one would silently never run."""
+    rep = (yield).get_result()
+    if rep.skipped and item.get_closest_marker("shared") is None and isinstance(rep.longrepr, tuple):
+        from datafiles import SKIP_PREFIX
+
+        if SKIP_PREFIX in str(rep.longrepr[2]):
+            rep.outcome = "failed"
+            rep.longrepr = (f"{item.nodeid} reads ../shared but is not marked @pytest.mark.shared: "
+                            f"{rep.longrepr[2]}")

@@ -18,11 +18,22 @@ from packmj.gait import WalkingGait
 from packmj.markermap import load_marker_map
 from packmj.synth import CoreTruth, PackDelayTruth, SynthOptions, gait_source, synthesize, write_synth
 
+from datafiles import gait_file, shared_file
+
 ROOT = Path(__file__).resolve().parents[1]
-DATA = ROOT.parent / "shared" / "data" / "gait"
 BASE = pm.default_pack()
 #: Trials per virtual-lab data set (each ~10 gait cycles at a different speed and cadence), 0.5 mm marker noise.
 N_TRIALS, N_CYCLES = 5, 10
+
+
+def c3d(name: str) -> Path:
+    """A real walking C3D of opensim-core (vendored in tests/data)."""
+    return gait_file(f"opensim_core_walking_c3d/{name}")
+
+
+def w1(name: str) -> Path:
+    """A file of the 15 s treadmill trial subject01_walk1 (its TRC is only in ../shared: tests marked shared)."""
+    return shared_file(f"opensim_gait2354_subject01_walk1/{name}")
 
 
 def lab(tmp: Path, truth, *, n_trials=N_TRIALS, seed=0):
@@ -158,15 +169,14 @@ def test_cli_discover_writes_the_outputs_replay_accepts(tmp_path, capsys):
     assert s["metrics"]["u_m"]["nrmse"] < 0.05
 
 
-@pytest.mark.parametrize("trial,extra", [
-    ("c3d", []),
-    ("trc", ["--grf", str(DATA / "opensim_gait2354_subject01_walk1" / "subject01_walk1_grf_15s.mot")]),
-])
-def test_simulate_only_trials_are_refused(tmp_path, capsys, trial, extra):
-    """Both shared real datasets have no pack markers: a clear one-line message, exit 2, no output."""
-    path = {"c3d": next((DATA).glob("*/walking2.c3d"), None),
-            "trc": DATA / "opensim_gait2354_subject01_walk1" / "subject01_walk1_15s.trc"}[trial]
-    assert path is not None and path.exists()
+@pytest.mark.parametrize("trial", ["c3d", pytest.param("trc", marks=pytest.mark.shared)])
+def test_simulate_only_trials_are_refused(tmp_path, capsys, trial):
+    """Both real datasets have no pack markers: a clear one-line message, exit 2, no output."""
+    if trial == "c3d":
+        path, extra = c3d("walking2.c3d"), []
+    else:
+        path, extra = w1("subject01_walk1_15s.trc"), ["--grf", str(w1("subject01_walk1_grf_15s.mot"))]
+    assert path.exists()
     mm = ROOT / "examples" / ("markers_plugin_gait.toml" if trial == "c3d" else "markers_opensim_gait2354.toml")
     for pack in (ROOT / "models" / "default_pack.toml", None):
         if pack is None:  # a pack file with markers that the trial does not have

@@ -12,15 +12,23 @@ from packmj.figures import condition_text, paper_figures
 from packmj.markermap import load_marker_map
 from packmj.replay import replay
 
+from datafiles import shared_file
+
 ROOT = Path(__file__).resolve().parents[1]
-W1 = ROOT.parent / "shared" / "data" / "gait" / "opensim_gait2354_subject01_walk1"
+#: Every test here replays the 15 s treadmill trial, whose TRC is only in ../shared.
+pytestmark = pytest.mark.shared
+
+
+def w1(name: str) -> Path:
+    """A file of the 15 s treadmill trial subject01_walk1 (its TRC is only in ../shared: tests marked shared)."""
+    return shared_file(f"opensim_gait2354_subject01_walk1/{name}")
 
 
 @pytest.fixture(scope="module")
 def treadmill():
-    return replay([W1 / "subject01_walk1_15s.trc"], pm.default_pack(),
+    return replay([w1("subject01_walk1_15s.trc")], pm.default_pack(),
                   load_marker_map(ROOT / "examples" / "markers_opensim_gait2354.toml"),
-                  grf=[W1 / "subject01_walk1_grf_15s.mot"])
+                  grf=[w1("subject01_walk1_grf_15s.mot")])
 
 
 def test_figures_are_written_with_their_panels_and_caption(tmp_path, treadmill):

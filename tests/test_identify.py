@@ -18,12 +18,18 @@ from packmj.rig import RigData, RigSetup, read_rig_data, simulate_rig, write_rig
 from packmj.synth import CoreTruth, SynthOptions, TissueTruth, gait_source, steady_start, synthesize, write_synth
 from packmj.trial import load_trial
 
+from datafiles import gait_file, shared_file
+
 ROOT = Path(__file__).resolve().parents[1]
-W1 = ROOT.parent / "shared" / "data" / "gait" / "opensim_gait2354_subject01_walk1"
 TRUTH = pm.default_pack()
 TT = theta_of(TRUTH.suspension)
 #: a starting/base pack far from the truth in every suspension parameter
 BASE = replace(TRUTH, suspension=pm.Suspension(a=(3500.0, 5e3, 5e4), b=(80.0, 10.0, 1.0), c=(0.5, 0.01, 0.0005)))
+
+
+def w1(name: str) -> Path:
+    """A file of the 15 s treadmill trial subject01_walk1 (its TRC is only in ../shared: tests marked shared)."""
+    return shared_file(f"opensim_gait2354_subject01_walk1/{name}")
 
 
 @pytest.fixture(scope="module")
@@ -208,6 +214,7 @@ def test_joint_fit_beats_either_alone_on_a_held_out_trial(gait_set):
     assert err["joint"] < err["rig"] and err["joint"] < err["gait"], err
 
 
+@pytest.mark.shared
 def test_seed_scenario_stiff_rig_misses_the_tissue(tmp_path):
     """The paper's situation (its Figs. 7-11): suspension identified on a stiff rig (no tissue), while in vivo soft
     tissue (10 kN/m, 300 N s/m) sits in series. Replayed on the real treadmill trunk motion, the simulated F_py
@@ -217,8 +224,9 @@ def test_seed_scenario_stiff_rig_misses_the_tissue(tmp_path):
     from packmj.replay import replay
 
     fit = identify_rig_harmonic(simulate_rig(TRUTH, setup=RigSetup(noise=0.01, seed=2)))
-    src = load_trial(W1 / "subject01_walk1_15s.trc", load_marker_map(ROOT / "examples" / "markers_opensim_gait2354.toml"),
-                     grf=W1 / "subject01_walk1_grf_15s.mot")
+    src = load_trial(w1("subject01_walk1_15s.trc"),
+                     load_marker_map(ROOT / "examples" / "markers_opensim_gait2354.toml"),
+                     grf=w1("subject01_walk1_grf_15s.mot"))
     start, x0 = steady_start(TRUTH, src.trunk, list(src.events))
     ratios = {}
     for name, truth in (("tissue", TissueTruth(TRUTH, Tissue(10000.0, 300.0, 1.0))), ("none", CoreTruth(TRUTH))):
@@ -272,8 +280,8 @@ def test_cli_identify_gait_and_bad_input(tmp_path, capsys):
     assert "cycle-to-cycle variability of" not in html  # the fit's weights are its residuals, not the variability
     capsys.readouterr()
     cases = [
-        (["identify", "gait", str(W1 / "subject01_walk1_2p5s_current.trc"), "--pack", str(p["pack"]), "--out",
-          str(tmp_path / "x.toml")], "no pack markers"),
+        (["identify", "gait", str(gait_file("opensim_core_walking_c3d/walking2.c3d")), "--pack", str(p["pack"]),
+          "--out", str(tmp_path / "x.toml")], "no pack markers"),
         (["identify", "rig", str(tmp_path / "none.csv"), "--out", str(tmp_path / "x.toml")], "no such rig-data file"),
         (["identify", "gait", str(p["c3d"]), "--pack", str(p["pack"]), "--out", str(tmp_path / "x.toml"),
           "--fix", "a9"], "unknown parameter 'a9'"),

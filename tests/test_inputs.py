@@ -9,6 +9,8 @@ import pytest
 import packmj as pm
 from packmj.cli import main
 
+from datafiles import shared_file
+
 ROOT = Path(__file__).resolve().parents[1]
 
 PACK_TOML = """
@@ -215,10 +217,8 @@ def test_non_finite_results_name_column_and_sample():
 
 
 def test_outputs_never_overwrite_inputs(files, capsys):
-    """simulate, synth and replay refuse an output that is one of their inputs (one line, exit 2), and leave the
-    input as it was."""
-    import shutil
-
+    """simulate and synth refuse an output that is one of their inputs (one line, exit 2), and leave the input as
+    it was (replay: the next test)."""
     tmp, tp, pp, _ = files
     before = tp.read_bytes()
     err = run_cli(capsys, "simulate", str(tp), "--pack", str(pp), "--out", str(tp))[2]
@@ -229,10 +229,18 @@ def test_outputs_never_overwrite_inputs(files, capsys):
     stated = (lab / "pack.toml").read_bytes()
     err = run_cli(capsys, "synth", "--pack", str(lab / "pack.toml"), "--out", str(lab))[2]
     assert "pack.toml: would overwrite the input" in err and (lab / "pack.toml").read_bytes() == stated
-    # replay --opensim into the trial's own folder, whose GRF file is named as the load file would be
-    w1 = ROOT.parent / "shared" / "data" / "gait" / "opensim_gait2354_subject01_walk1"
-    shutil.copy(w1 / "subject01_walk1_15s.trc", tmp / "w.trc")
-    shutil.copy(w1 / "subject01_walk1_grf_15s.mot", tmp / "w_pack_loads.mot")
+
+
+@pytest.mark.shared
+def test_replay_opensim_output_never_overwrites_its_grf_input(files, capsys):
+    """replay --opensim into the trial's own folder, whose GRF file is named as the load file would be: refused
+    as simulate and synth refuse theirs (one line, exit 2), the input left as it was."""
+    import shutil
+
+    tmp, _, pp, _ = files
+    w1 = "opensim_gait2354_subject01_walk1"
+    shutil.copy(shared_file(f"{w1}/subject01_walk1_15s.trc"), tmp / "w.trc")
+    shutil.copy(shared_file(f"{w1}/subject01_walk1_grf_15s.mot"), tmp / "w_pack_loads.mot")
     grf = (tmp / "w_pack_loads.mot").read_bytes()
     code, _, err = run_cli(capsys, "replay", tmp / "w.trc", "--grf", tmp / "w_pack_loads.mot", "--pack", pp,
                            "--markers", ROOT / "examples" / "markers_opensim_gait2354.toml", "--out", tmp, "--opensim",

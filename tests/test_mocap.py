@@ -1,4 +1,4 @@
-"""packmj.mocap: the shared real trials (golden facts from their SOURCE.md) and one synthetic file per lab trap."""
+"""packmj.mocap: the real trials (golden facts from their SOURCE.md) and one synthetic file per lab trap."""
 
 import hashlib
 from dataclasses import replace
@@ -13,12 +13,16 @@ from packmj.events import GaitEvent
 from packmj.mocap import (ForcePlate, MarkerTrial, read_c3d, read_grf_mot, read_trc, read_trial, usable_window,
                           write_c3d)
 
-GAIT = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "gait"
-C3D_DIR = GAIT / "opensim_core_walking_c3d"
-SUBJ = GAIT / "opensim_gait2354_subject01_walk1"
-TRC_15S = SUBJ / "subject01_walk1_15s.trc"
-TRC_2P5S = SUBJ / "subject01_walk1_2p5s_current.trc"
-GRF_MOT = SUBJ / "subject01_walk1_grf_15s.mot"
+from datafiles import gait_file, shared_file
+
+# Paths relative to ../shared/data/gait (datafiles.py): the C3Ds and a 4 s excerpt of the GRF are vendored in
+# tests/data; the TRCs and the full 15 s GRF are only in ../shared (tests marked shared).
+C3D_DIR = "opensim_core_walking_c3d"
+SUBJ = "opensim_gait2354_subject01_walk1"
+TRC_15S = f"{SUBJ}/subject01_walk1_15s.trc"
+TRC_2P5S = f"{SUBJ}/subject01_walk1_2p5s_current.trc"
+GRF_MOT = f"{SUBJ}/subject01_walk1_grf_15s.mot"
+GRF_4S = f"{SUBJ}/subject01_walk1_grf_4s.mot"  # tests/data only: the first 4 s of GRF_MOT (tests/data/SOURCE.md)
 TRUNK_AND_HEELS = ("C7", "T10", "CLAV", "STRN", "LCAL", "RCAL")
 JOINT_CENTRES = ("LAJC", "LHJC", "LKJC", "RAJC", "RHJC", "RKJC")
 
@@ -32,6 +36,7 @@ C3D_RATE_HZ = 250.0
 ANALOG_RATE_HZ = 2000.0
 TRC_RATE_HZ, TRC_FRAMES, TRC_MARKERS = 60.0, 900, 41
 GRF_ROWS, GRF_END_S = 9009, 15.0133
+GRF_4S_ROWS = 2401  # 0-4.0 s
 RIGHT_HS_S = (0.63, 1.86, 3.09)  # SOURCE.md: vertical GRF > 50 N
 
 
@@ -41,12 +46,12 @@ def digest(path):
 
 @pytest.fixture(scope="module")
 def c3d_trials():
-    return {name: read_c3d(C3D_DIR / f"{name}.c3d") for name in C3D_GOLDEN}
+    return {name: read_c3d(gait_file(f"{C3D_DIR}/{name}.c3d")) for name in C3D_GOLDEN}
 
 
 @pytest.fixture(scope="module")
 def trc15():
-    return read_trial(TRC_15S, grf=GRF_MOT)
+    return read_trial(shared_file(TRC_15S), grf=shared_file(GRF_MOT))
 
 
 # ---------------------------------------------------------------------------------------------- synthetic files
@@ -204,6 +209,7 @@ def test_write_c3d_round_trip_of_real_trial_with_events(c3d_trials, tmp_path):
     assert np.all(raw["data"]["meta_points"]["residuals"][0][np.isnan(raw["data"]["points"][0])] == -1)
 
 
+@pytest.mark.shared
 def test_write_c3d_round_trip_of_trc_window(trc15, tmp_path):
     win = usable_window(trc15, ("Sternum", "R.Acromium", "L.Acromium", "V.Sacral"))
     win = replace(win, time_s=win.time_s[30:], first_frame=win.first_frame + 30, xyz_m=win.xyz_m[30:])
@@ -217,6 +223,7 @@ def test_write_c3d_round_trip_of_trc_window(trc15, tmp_path):
 # ---------------------------------------------------------------------------------------------- real TRC + GRF
 
 
+@pytest.mark.shared
 def test_trc_15s_golden_facts(trc15):
     tr = trc15
     assert tr.rate_hz == TRC_RATE_HZ and tr.n_frames == TRC_FRAMES and len(tr.labels) == TRC_MARKERS
@@ -229,24 +236,37 @@ def test_trc_15s_golden_facts(trc15):
     assert 1.6 < np.median(tr.marker("Top.Head")[:, 1]) < 1.9  # Y up, metres
     sternum_range_mm = np.ptp(tr.marker("Sternum")[:, 1]) * 1000
     assert sternum_range_mm == pytest.approx(51, abs=1.5)  # SOURCE.md: whole-trial range 51 mm
-    short = read_trc(TRC_2P5S)
+    short = read_trc(shared_file(TRC_2P5S))
     assert short.n_frames == 151 and short.labels == tr.labels and short.warnings == ()
     np.testing.assert_allclose(short.xyz_m, tr.xyz_m[:151])
 
 
-def test_grf_mot_golden_facts(trc15):
-    plates = read_grf_mot(GRF_MOT)
+def test_grf_mot_golden_facts():
+    """The vendored 4 s excerpt of the treadmill trial's GRF (no TRC needed)."""
+    plates = read_grf_mot(gait_file(GRF_4S))
     assert [(p.name, p.side) for p in plates] == [("ground_force", "right"), ("l_ground_force", "left")]
-    assert [(p.name, p.side) for p in trc15.plates] == [(p.name, p.side) for p in plates]
-    np.testing.assert_array_equal(trc15.plates[1].force_N, plates[1].force_N)
     for p in plates:
-        assert p.time_s.shape == (GRF_ROWS,) and p.time_s[-1] == pytest.approx(GRF_END_S)
+        assert p.time_s.shape == (GRF_4S_ROWS,) and p.time_s[-1] == pytest.approx(4.0)
         assert 780.0 < p.force_N[:, 1].max() < 850.0  # Y up, force on the body
         assert np.isnan(p.cop_m[p.force_N[:, 1] < 20.0]).all() and np.isfinite(p.cop_m[p.force_N[:, 1] > 50]).all()
     right = plates[0]
     loaded = right.force_N[:, 1] > 50.0
     hs = right.time_s[1:][loaded[1:] & ~loaded[:-1]]
     np.testing.assert_allclose(hs[:3], RIGHT_HS_S, atol=0.02)
+
+
+@pytest.mark.shared
+def test_grf_mot_15s_golden_facts(trc15):
+    """The full 15 s GRF file, as read alone and with its TRC; the vendored excerpt is its first 4 s."""
+    plates = read_grf_mot(shared_file(GRF_MOT))
+    assert [(p.name, p.side) for p in trc15.plates] == [(p.name, p.side) for p in plates]
+    np.testing.assert_array_equal(trc15.plates[1].force_N, plates[1].force_N)
+    for p, q in zip(plates, read_grf_mot(gait_file(GRF_4S)), strict=True):
+        assert p.time_s.shape == (GRF_ROWS,) and p.time_s[-1] == pytest.approx(GRF_END_S)
+        assert 780.0 < p.force_N[:, 1].max() < 850.0
+        np.testing.assert_array_equal(q.time_s, p.time_s[:GRF_4S_ROWS])
+        np.testing.assert_array_equal(q.force_N, p.force_N[:GRF_4S_ROWS])
+        np.testing.assert_array_equal(q.cop_m, p.cop_m[:GRF_4S_ROWS])
 
 
 def test_grf_column_naming_variants_and_bad_cells(tmp_path):
@@ -454,9 +474,10 @@ def test_read_trial_dispatch_and_bad_files(tmp_path):
         read_trc(path)
 
 
+@pytest.mark.shared
 def test_trc_truncated_row_is_reported(tmp_path):
     """A data row cut short (a truncated write) is not silently taken as gaps: a warning names the line."""
-    lines = TRC_2P5S.read_text().split("\n")
+    lines = shared_file(TRC_2P5S).read_text().split("\n")
     lines[60] = lines[60][: len(lines[60]) // 3]
     bad = tmp_path / "trunc.trc"
     bad.write_text("\n".join(lines))

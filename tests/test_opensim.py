@@ -14,9 +14,19 @@ from packmj.markermap import load_marker_map
 from packmj.opensim import COLUMNS, ground_from_lab, pack_load
 from packmj.replay import replay
 
+from datafiles import gait_file, shared_file
+
 ROOT = Path(__file__).resolve().parents[1]
-DATA = ROOT.parent / "shared" / "data" / "gait"
-W1 = DATA / "opensim_gait2354_subject01_walk1"
+
+
+def c3d(name: str) -> Path:
+    """A real walking C3D of opensim-core (vendored in tests/data)."""
+    return gait_file(f"opensim_core_walking_c3d/{name}")
+
+
+def w1(name: str) -> Path:
+    """A file of the 15 s treadmill trial subject01_walk1 (its TRC is only in ../shared: tests marked shared)."""
+    return shared_file(f"opensim_gait2354_subject01_walk1/{name}")
 
 
 def parse_storage(path: Path):
@@ -37,13 +47,13 @@ def test_ground_frame_is_y_up():
     np.testing.assert_array_equal(ground_from_lab("+Y"), np.eye(3))
 
 
-@pytest.mark.parametrize("case", ["trc", "c3d"])
+@pytest.mark.parametrize("case", [pytest.param("trc", marks=pytest.mark.shared), "c3d"])
 def test_cli_replay_writes_external_loads(tmp_path, case):
     if case == "trc":
-        trial, extra = W1 / "subject01_walk1_15s.trc", ["--grf", str(W1 / "subject01_walk1_grf_15s.mot")]
+        trial, extra = w1("subject01_walk1_15s.trc"), ["--grf", str(w1("subject01_walk1_grf_15s.mot"))]
         mm = ROOT / "examples" / "markers_opensim_gait2354.toml"
     else:
-        trial, extra = DATA / "opensim_core_walking_c3d" / "walking2.c3d", []
+        trial, extra = c3d("walking2.c3d"), []
         mm = ROOT / "examples" / "markers_plugin_gait.toml"
     out = tmp_path / "rep"
     pack = ROOT / "models" / "default_pack.toml"

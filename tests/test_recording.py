@@ -17,8 +17,19 @@ from packmj.recording import quat_xyzw, quat_wxyz_of_matrix, read_summary
 from packmj.replay import CHANNELS, N_POINTS
 from packmj.synth import CoreTruth, SynthOptions, gait_source, synthesize, write_synth
 
+from datafiles import gait_file, shared_file
+
 ROOT = Path(__file__).resolve().parents[1]
-W1 = ROOT.parent / "shared" / "data" / "gait" / "opensim_gait2354_subject01_walk1"
+
+
+def c3d(name: str) -> Path:
+    """A real walking C3D of opensim-core (vendored in tests/data)."""
+    return gait_file(f"opensim_core_walking_c3d/{name}")
+
+
+def w1(name: str) -> Path:
+    """A file of the 15 s treadmill trial subject01_walk1 (its TRC is only in ../shared: tests marked shared)."""
+    return shared_file(f"opensim_gait2354_subject01_walk1/{name}")
 
 
 def chunks_of(path) -> dict:
@@ -205,9 +216,10 @@ def test_recorded_pack_pose_with_lateral_slide_and_roll_is_mujocos(tmp_path):
     assert np.max(np.abs(Rotation.from_quat(q).as_matrix() - R)) < 1e-6 and np.ptp(phi) > 1e-3
 
 
+@pytest.mark.shared
 def test_simulate_only_recording_has_no_measured_entities(tmp_path):
     rrd = tmp_path / "w1.rrd"
-    assert main(["replay", str(W1 / "subject01_walk1_15s.trc"), "--grf", str(W1 / "subject01_walk1_grf_15s.mot"),
+    assert main(["replay", str(w1("subject01_walk1_15s.trc")), "--grf", str(w1("subject01_walk1_grf_15s.mot")),
                  "--pack", str(ROOT / "models" / "default_pack.toml"),
                  "--markers", str(ROOT / "examples" / "markers_opensim_gait2354.toml"),
                  "--out", str(tmp_path / "out"), "--rrd", str(rrd), "--quiet"]) == 0
@@ -242,7 +254,7 @@ def test_bad_recording_arguments_are_refused(tmp_path, capsys, lab):
     err = _fail(capsys, base + ["--out", str(tmp_path / "o"), "--rrd", str(tmp_path / "o" / "r.txt")])
     assert "r.txt" in err and not (tmp_path / "o").exists()
     # an output that fails late leaves none of the others behind
-    w2 = ROOT.parent / "shared" / "data" / "gait" / "opensim_core_walking_c3d" / "walking2.c3d"
+    w2 = c3d("walking2.c3d")
     err = _fail(capsys, ["replay", str(w2), "--pack", str(ROOT / "models" / "default_pack.toml"), "--cycle-side",
                          "right", "--figures", "--out", str(tmp_path / "w"), "--rrd", str(tmp_path / "w" / "w.rrd"),
                          "--quiet"])

@@ -1,4 +1,4 @@
-"""Replay acceptance: both shared real datasets, and the virtual-lab round trip (truth -> C3D -> replay)."""
+"""Replay acceptance: both real datasets, and the virtual-lab round trip (truth -> C3D -> replay)."""
 
 import json
 from pathlib import Path
@@ -13,12 +13,22 @@ from packmj.markermap import load_marker_map
 from packmj.replay import CHANNELS, cycles_frame, replay, summary_dict, timeseries_frame
 from packmj.synth import CoreTruth, SynthOptions, gait_source, synthesize, write_synth
 
+from datafiles import gait_file, shared_file
+
 ROOT = Path(__file__).resolve().parents[1]
-GAIT = ROOT.parent / "shared" / "data" / "gait"
-C3D = GAIT / "opensim_core_walking_c3d"
-W1 = GAIT / "opensim_gait2354_subject01_walk1"
 MAP_PIG = ROOT / "examples" / "markers_plugin_gait.toml"
 MAP_OS = ROOT / "examples" / "markers_opensim_gait2354.toml"
+
+
+def c3d(name: str) -> Path:
+    """A real walking C3D of opensim-core (vendored in tests/data)."""
+    return gait_file(f"opensim_core_walking_c3d/{name}")
+
+
+def w1(name: str) -> Path:
+    """A file of the 15 s treadmill trial subject01_walk1 (its TRC is only in ../shared: tests marked shared)."""
+    return shared_file(f"opensim_gait2354_subject01_walk1/{name}")
+
 
 # SOURCE.md golden values: the one full stride with the full trunk set, and its vertical peak-to-peak per marker.
 C3D_STRIDES = {
@@ -37,13 +47,13 @@ EVENT_TOL_S = 0.02       # SOURCE.md gives event times to 10 ms
 
 @pytest.fixture(scope="module")
 def c3d_replay():
-    return replay([C3D / n for n in C3D_STRIDES], pm.default_pack(), load_marker_map(MAP_PIG))
+    return replay([c3d(n) for n in C3D_STRIDES], pm.default_pack(), load_marker_map(MAP_PIG))
 
 
 @pytest.fixture(scope="module")
 def w1_replay():
-    return replay([W1 / "subject01_walk1_15s.trc"], pm.default_pack(), load_marker_map(MAP_OS),
-                  grf=[W1 / "subject01_walk1_grf_15s.mot"])
+    return replay([w1("subject01_walk1_15s.trc")], pm.default_pack(), load_marker_map(MAP_OS),
+                  grf=[w1("subject01_walk1_grf_15s.mot")])
 
 
 def test_c3d_trials_strides_axes_and_excursion_match_source(c3d_replay):
@@ -71,6 +81,7 @@ def test_c3d_results_are_plausible(c3d_replay):
         assert 5.0 < hi - lo < 80.0 and -100 < lo < 0
 
 
+@pytest.mark.shared
 def test_treadmill_trc_strides_and_excursion_match_source(w1_replay):
     sm = summary_dict(w1_replay)
     t = sm["trials"][0]
@@ -90,6 +101,7 @@ def test_treadmill_trc_strides_and_excursion_match_source(w1_replay):
     assert 5.0 < np.ptp(w1_replay.mean_sim["u_m"]) * 1e3 < 40.0
 
 
+@pytest.mark.shared
 def test_treadmill_phases_are_reported_caption_style(w1_replay):
     ph = w1_replay.phases
     assert 58 < ph["stance_pct"][1] < 66 and ph["double_support_pct"][0][0] == 0
@@ -97,6 +109,7 @@ def test_treadmill_phases_are_reported_caption_style(w1_replay):
     assert text.startswith("stance 0–") and "double support 0–" in text
 
 
+@pytest.mark.shared
 def test_simulate_only_outputs_have_no_measured_columns(w1_replay):
     ts, cy = timeseries_frame(w1_replay), cycles_frame(w1_replay)
     assert not any(c.startswith("meas_") for c in ts.columns)
@@ -193,13 +206,14 @@ def test_cli_replay_writes_the_three_outputs(tmp_path, capsys):
     assert any("no discrepancy analysis" in w for w in sm["warnings"])
 
 
+@pytest.mark.shared
 def test_cli_synth_from_a_real_trial(tmp_path, capsys):
     """The virtual lab on a real trunk motion: the treadmill trial's trunk and GRF events, into C3D, starting at
     the first left heel strike with the truth in its steady state; replayed, measured u is within 1 mm RMS of
     the truth."""
     out = tmp_path / "lab"
     assert main(["synth", "--pack", str(ROOT / "models" / "default_pack.toml"), "--out", str(out),
-                 "--trunk", str(W1 / "subject01_walk1_15s.trc"), "--grf", str(W1 / "subject01_walk1_grf_15s.mot"),
+                 "--trunk", str(w1("subject01_walk1_15s.trc")), "--grf", str(w1("subject01_walk1_grf_15s.mot")),
                  "--markers", str(MAP_OS), "--seed", "3"]) == 0
     assert "truth in steady state" in capsys.readouterr().out
     info = json.loads((out / "synth.json").read_text())
@@ -214,7 +228,7 @@ def test_cli_synth_from_a_real_trial(tmp_path, capsys):
     from packmj.synth import steady_start
     from packmj.trial import load_trial
 
-    src = load_trial(W1 / "subject01_walk1_15s.trc", load_marker_map(MAP_OS), grf=W1 / "subject01_walk1_grf_15s.mot")
+    src = load_trial(w1("subject01_walk1_15s.trc"), load_marker_map(MAP_OS), grf=w1("subject01_walk1_grf_15s.mot"))
     start, x0 = steady_start(pm.default_pack(), src.trunk, list(src.events))
     assert start == pytest.approx(0.005, abs=0.01)  # SOURCE.md's first left heel strike
     assert (truth["u_m"][0], truth["u_dot_mps"][0]) == pytest.approx(x0, abs=1e-12)
@@ -255,12 +269,12 @@ def test_cli_replay_bad_input(tmp_path, capsys, case):
         args.insert(2, trial)
         expect = "given twice"
     elif case == "events_c3d_missing":
-        args[1] = str(C3D / "walking2.c3d")
+        args[1] = str(c3d("walking2.c3d"))
         args[5] = str(tmp_path / "m.toml")
         (tmp_path / "m.toml").write_text('[events]\nsource = "c3d"\n')
         expect = 'source = "c3d" but the file has no events'
     elif case == "wrong_up":
-        args[1] = str(C3D / "walking2.c3d")
+        args[1] = str(c3d("walking2.c3d"))
         args[5] = str(tmp_path / "m.toml")
         (tmp_path / "m.toml").write_text('[lab]\nup = "+Y"\n')
         expect = "says [lab] up = '+Y' but the trunk sits above the feet along +Z"
@@ -287,7 +301,7 @@ def test_long_gap_in_a_real_trial_is_refused_with_its_frame_range(tmp_path, caps
     """A trunk marker blanked for 0.2 s inside the analysed span: refused, naming marker and frames."""
     from packmj.mocap import read_c3d, write_c3d
 
-    mt = read_c3d(C3D / "walking2.c3d")
+    mt = read_c3d(c3d("walking2.c3d"))
     xyz = mt.xyz_m.copy()
     k = mt.labels.index("STRN")
     i = np.flatnonzero((mt.time_s > 2.5) & (mt.time_s < 2.7))

@@ -19,8 +19,14 @@ from packmj.synth import CoreTruth, SynthOptions, gait_source, synthesize, write
 
 import chromium
 
+from datafiles import gait_file
+
 ROOT = Path(__file__).resolve().parents[1]
-C3D = ROOT.parent / "shared" / "data" / "gait" / "opensim_core_walking_c3d" / "walking2.c3d"
+
+
+def c3d(name: str) -> Path:
+    """A real walking C3D of opensim-core (vendored in tests/data)."""
+    return gait_file(f"opensim_core_walking_c3d/{name}")
 
 
 def _replayed(d: Path, truth: pm.Pack, seed: int, n_cycles: int = 12) -> Path:
@@ -43,8 +49,8 @@ def folders(tmp_path_factory):
     good = _replayed(tmp_path_factory.mktemp("good"), base, 1)
     bad = _replayed(tmp_path_factory.mktemp("bad"), replace(base, effects=(make_effect("strap_preload", {"F0_N": 30.0}),)), 2)
     sim = tmp_path_factory.mktemp("sim") / "replay"
-    assert main(["replay", str(C3D), "--pack", str(ROOT / "models" / "default_pack.toml"), "--out", str(sim),
-                 "--quiet"]) == 0
+    assert main(["replay", str(c3d("walking2.c3d")), "--pack", str(ROOT / "models" / "default_pack.toml"),
+                 "--out", str(sim), "--quiet"]) == 0
     few = _replayed(tmp_path_factory.mktemp("few"), base, 3, n_cycles=8)
     return {"good": good, "bad": bad, "sim": sim, "few": few}
 

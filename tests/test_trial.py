@@ -10,11 +10,17 @@ import packmj as pm
 from packmj.markermap import MarkerMap, load_marker_map, marker_map_from_dict, resolve
 from packmj.trial import load_trial, unloaded_offset_N
 
+from datafiles import gait_file
+
 ROOT = Path(__file__).resolve().parents[1]
-C3D = ROOT.parent / "shared" / "data" / "gait" / "opensim_core_walking_c3d"
 MAP_PIG = ROOT / "examples" / "markers_plugin_gait.toml"
 #: Zeni heel strikes precede plate contact by ~25-40 ms and its toe-offs follow by ~20 ms (measured on these files).
 HS_AGREE_S, TO_AGREE_S = 0.045, 0.03
+
+
+def c3d(name: str) -> Path:
+    """A real walking C3D of opensim-core (vendored in tests/data)."""
+    return gait_file(f"opensim_core_walking_c3d/{name}")
 
 
 def test_default_map_resolves_fallbacks_and_sets():
@@ -61,8 +67,8 @@ def test_plate_events_agree_with_kinematic_events(name):
     """Real plates: the unzeroed offset (-14 to -21 N) is removed; a heel strike whose heel marker is off the plate
     (the foot landed partly off it, the plate's contact starts ~0.1 s late) is dropped; the rest agree with Zeni."""
     mm = load_marker_map(MAP_PIG)
-    kin = load_trial(C3D / name, replace(mm, event_source="kinematic"))
-    pl = load_trial(C3D / name, replace(mm, event_source="forces"))
+    kin = load_trial(c3d(name), replace(mm, event_source="kinematic"))
+    pl = load_trial(c3d(name), replace(mm, event_source="forces"))
     assert pl.event_source == "forceplate" and kin.event_source == "kinematic"
     assert sum("not zeroed" in w for w in pl.warnings) == 2
     assert sum("heel is off the plate" in w for w in pl.warnings) == 1
@@ -78,17 +84,17 @@ def test_plate_events_agree_with_kinematic_events(name):
 
 
 def test_auto_events_fall_back_to_kinematics_when_plates_give_no_cycle():
-    t = load_trial(C3D / "walking2.c3d", load_marker_map(MAP_PIG))
+    t = load_trial(c3d("walking2.c3d"), load_marker_map(MAP_PIG))
     assert t.event_source == "kinematic"
     assert any("foot kinematics (Zeni)" in w for w in t.warnings)
 
 
 def test_lab_axes_from_the_map_override_detection_and_are_checked():
     mm = load_marker_map(MAP_PIG)
-    t = load_trial(C3D / "walking5.c3d", mm)
+    t = load_trial(c3d("walking5.c3d"), mm)
     assert (t.lab_up, t.lab_forward) == ("+Z", "-X")
     with pytest.raises(pm.PackmjError, match="travels -X but faces"):
-        load_trial(C3D / "walking5.c3d", replace(mm, forward="auto", labels={**mm.labels, "left_toe": "LCAL",
+        load_trial(c3d("walking5.c3d"), replace(mm, forward="auto", labels={**mm.labels, "left_toe": "LCAL",
                                                                                 "right_toe": "RCAL",
                                                                                 "left_heel": "LMT2",
                                                                                 "right_heel": "RMT2"}))
@@ -102,12 +108,12 @@ def test_units_override_is_applied(tmp_path):
     """A C3D whose header says mm but holds metres is refused; [lab] units = "m" replays it unchanged."""
     from packmj.mocap import read_c3d, write_c3d
 
-    mt = read_c3d(C3D / "walking2.c3d")
+    mt = read_c3d(c3d("walking2.c3d"))
     bad = tmp_path / "wrong_units.c3d"
     write_c3d(bad, replace(mt, xyz_m=mt.xyz_m / 1000.0))  # metre numbers under POINT:UNITS 'mm'
     with pytest.raises(pm.PackmjError, match="look"):
         load_trial(bad, load_marker_map(MAP_PIG))
-    good = load_trial(C3D / "walking2.c3d", load_marker_map(MAP_PIG))
+    good = load_trial(c3d("walking2.c3d"), load_marker_map(MAP_PIG))
     fixed = load_trial(bad, replace(load_marker_map(MAP_PIG), units="m"))
     np.testing.assert_allclose(fixed.trunk.samples.pos_m, good.trunk.samples.pos_m, atol=1e-6)
     assert any("units" in w for w in fixed.warnings)
