@@ -334,19 +334,100 @@ def _param(c, group: str, name: str, default=None):
         return default
 
 
-def _c3d_raw_frame_range(path: Path):
-    """(first, last) frame numbers of the raw C3D header (ezc3d replaces them with POINT:FRAMES), or None."""
+#: C3D format limits: a parameter dimension is one byte (at most 255 entries: labels, events, ...); the header's
+#: first/last frame fields are unsigned 16-bit (frame numbers up to 65535), POINT:FRAMES a 16-bit integer.
+C3D_MAX_ENTRIES = 255
+C3D_MAX_HEADER_FRAME = 65535
+#: The EVENT group's per-event parameters (continued in TIMES2, CONTEXTS2, ... beyond 255 events).
+_C3D_EVENT_PARAMS = ("TIMES", "CONTEXTS", "LABELS", "DESCRIPTIONS", "SUBJECTS", "ICON_IDS", "GENERIC_FLAGS")
+
+
+@dataclass(frozen=True)
+class _C3DRaw:
+    """What the raw C3D header says (ezc3d replaces the frame range with POINT:FRAMES) and the data layout."""
+
+    first: int              # header word 4: first frame number (16-bit)
+    last: int               # header word 5: last frame number (16-bit; 65535 when clipped)
+    endian: str             # '<' Intel / DEC integers, '>' MIPS
+    processor: int          # 84 Intel, 85 DEC, 86 MIPS
+    float_data: bool        # header scale < 0: 4-byte float words
+    scale: float            # header point scale factor
+    words_per_frame: int    # 4 per point + analog samples per frame
+    data_start: int         # 512-byte block of the data (1-based)
+    file_size: int
+
+    def frames_present(self) -> int:
+        """Whole frames of data in the file after data_start."""
+        frame_bytes = self.words_per_frame * (4 if self.float_data else 2)
+        if frame_bytes <= 0:
+            return 0
+        return max(0, self.file_size - (self.data_start - 1) * 512) // frame_bytes
+
+
+def _c3d_raw_frame_range(path: Path) -> _C3DRaw | None:
+    """The raw C3D header: frame range (first, last) as recorded (ezc3d replaces it with POINT:FRAMES) and the
+    data layout needed to count and read frames beyond ezc3d's 65535; None if unreadable."""
     try:
+        size = os.path.getsize(path)
         with open(path, "rb") as f:
             head = f.read(512)
             block = head[0]
             f.seek((block - 1) * 512)
             ph = f.read(4)
-        endian = ">" if ph[3] == 86 else "<"  # 84 Intel, 85 DEC (little-endian integers), 86 MIPS
-        first, last = struct.unpack_from(endian + "HH", head, 6)
-        return int(first), int(last)
+        processor = ph[3]
+        endian = ">" if processor == 86 else "<"  # 84 Intel, 85 DEC (little-endian integers), 86 MIPS
+        n_points, n_analog, first, last = struct.unpack_from(endian + "HHHH", head, 2)
+        data_start = struct.unpack_from(endian + "H", head, 16)[0]
+        negative = bool(head[{84: 15, 85: 13, 86: 12}.get(processor, 15)] & 0x80)  # the scale's sign bit
+        scale = struct.unpack_from(endian + "f", head, 12)[0] if processor != 85 else (-1.0 if negative else 1.0)
+        return _C3DRaw(first=int(first), last=int(last), endian=endian, processor=int(processor),
+                       float_data=negative, scale=float(scale), words_per_frame=4 * n_points + n_analog,
+                       data_start=int(data_start), file_size=int(size))
     except (OSError, IndexError, struct.error):
         return None
+
+
+def _c3d_frames_beyond(path: Path, raw: _C3DRaw, n_points: int, start: int, stop: int, *, padding: bool):
+    """Point frames start..stop-1 (0-based) read straight from the file, as ezc3d would decode them:
+    (4, P, M) values and (M, P) residuals (-1 where invalid); with ``padding``, trailing all-zero frames within the
+    last 512-byte block (the block padding) are dropped. Only Intel float files (what vendors write for long
+    trials); None otherwise."""
+    if not (raw.float_data and raw.processor == 84) or 4 * n_points > raw.words_per_frame:
+        return None
+    w = raw.words_per_frame
+    data = np.fromfile(path, dtype="<f4", count=max(stop - start, 0) * w,
+                       offset=(raw.data_start - 1) * 512 + start * w * 4)
+    m = data.size // w
+    data = data[:m * w].reshape(m, w)
+    if padding:
+        blank = 0
+        while blank < min(m, 512 // (4 * w) + 1) and not data[m - 1 - blank].any():
+            blank += 1
+        m -= blank
+        data = data[:m]
+    pts = data[:, :4 * n_points].reshape(m, n_points, 4).astype(float)
+    word4 = pts[..., 3]
+    residual = np.where(word4 < 0, -1.0,
+                        ((np.nan_to_num(word4, nan=-1).clip(0, 2**31 - 1).astype(np.int64) >> 8) & 0xFF)
+                        * abs(raw.scale))
+    pts[..., 3] = 1.0
+    pts[residual < 0, :3] = np.nan
+    return np.transpose(pts, (2, 1, 0)), residual
+
+
+def _split_frame_number(frame: int) -> list[int]:
+    """A 32-bit frame number as two 16-bit words (least significant first), the TRIAL:ACTUAL_*_FIELD form;
+    each word as a signed int16 value (how it is stored)."""
+    lo, hi = frame & 0xFFFF, (frame >> 16) & 0xFFFF
+    return [lo - 65536 if lo > 32767 else lo, hi - 65536 if hi > 32767 else hi]
+
+
+def _join_frame_number(words) -> int | None:
+    """Inverse of :func:`_split_frame_number` (words read back as signed or unsigned); None if not 2 words."""
+    w = np.asarray(words).ravel()
+    if w.size != 2 or not np.all(np.isfinite(w.astype(float))):
+        return None
+    return (int(w[0]) & 0xFFFF) | ((int(w[1]) & 0xFFFF) << 16)
 
 
 def _c3d_labels(c, n_points: int, name: str) -> list[str]:
@@ -360,10 +441,35 @@ def _c3d_labels(c, n_points: int, name: str) -> list[str]:
     return [str(s).strip() for s in labels[:n_points]]
 
 
+def _c3d_event_param(c, param: str, name: str):
+    """EVENT:<param> followed by its continuations <param>2, <param>3, ... (beyond 255 events, as
+    POINT:LABELS2): a list, or a (2, n) array for TIMES; None if absent."""
+    first = _param(c, "EVENT", param)
+    if first is None:
+        return None
+    parts, i = [first], 2
+    while _param(c, "EVENT", f"{param}{i}") is not None:
+        parts.append(_param(c, "EVENT", f"{param}{i}"))
+        i += 1
+    if param != "TIMES":
+        return [v for part in parts for v in list(part or [])]
+    arrays = []
+    for k, part in enumerate(parts):
+        a = np.asarray(part, dtype=float)
+        if a.size == 0:
+            continue
+        if a.ndim != 2 or a.shape[0] != 2:
+            raise PackmjError(f"{name}: EVENT:TIMES{k + 1 if k else ''} has shape {a.shape}; expected (2, n) "
+                              f"minutes/seconds")
+        arrays.append(a)
+    return np.concatenate(arrays, axis=1) if arrays else np.asarray(first, dtype=float)
+
+
 def _c3d_events(c, name: str, warnings: list) -> tuple[GaitEvent, ...]:
-    labels = list(_param(c, "EVENT", "LABELS", []) or [])
-    contexts = list(_param(c, "EVENT", "CONTEXTS", []) or [])
-    times = np.asarray(_param(c, "EVENT", "TIMES", np.zeros((2, 0))), dtype=float)
+    labels = list(_c3d_event_param(c, "LABELS", name) or [])
+    contexts = list(_c3d_event_param(c, "CONTEXTS", name) or [])
+    times = _c3d_event_param(c, "TIMES", name)
+    times = np.zeros((2, 0)) if times is None else np.asarray(times, dtype=float)
     used = _param(c, "EVENT", "USED")
     n = int(np.asarray(used).ravel()[0]) if used is not None and np.asarray(used).size else len(labels)
     if times.ndim != 2 or times.shape[0] != 2:
@@ -484,19 +590,56 @@ def read_c3d(path: str | Path, *, units: str | None = None) -> MarkerTrial:
         raise PackmjError(f"{name}: POINT:RATE {rate!r}; expected a positive frame rate in Hz")
     first_frame = int(c["header"]["points"]["first_frame"]) + 1  # ezc3d counts from 0, the file from 1
 
-    # Frame counts: raw header, POINT:FRAMES, frames of data actually read.
+    # Frame counts: raw header, POINT:FRAMES, POINT:LONG_FRAMES / TRIAL fields (past 65535), frames of data read.
     raw = _c3d_raw_frame_range(path)
     frames_v = _param(c, "POINT", "FRAMES")
     n_param = None
     if frames_v is not None and np.asarray(frames_v).size:
         n_param = int(np.asarray(frames_v).ravel()[0])
         n_param = n_param + 65536 if n_param < 0 else n_param  # int16 storage
-    n_header = raw[1] - raw[0] + 1 if raw else None
-    said = []
-    if n_header is not None and n_header != n_frames and not (raw[1] == 65535 and n_frames > 65535):
-        said.append(f"the header says frames {raw[0]}-{raw[1]} ({n_header} frames)")
-    if n_param is not None and n_param != n_frames:
+    long_v = _param(c, "POINT", "LONG_FRAMES")
+    n_long = None
+    if long_v is not None and np.asarray(long_v).size and np.isfinite(float(np.asarray(long_v).ravel()[0])):
+        n_long = int(round(float(np.asarray(long_v).ravel()[0])))
+    t_start = _join_frame_number(_param(c, "TRIAL", "ACTUAL_START_FIELD", []))
+    t_end = _join_frame_number(_param(c, "TRIAL", "ACTUAL_END_FIELD", []))
+    n_trial = t_end - t_start + 1 if t_start is not None and t_end is not None and t_end >= t_start else None
+    said, at_limit = [], n_frames == C3D_MAX_HEADER_FRAME  # ezc3d reads at most 65535 frames (16-bit counts)
+    if raw is not None and raw.first == C3D_MAX_HEADER_FRAME and t_start is not None:
+        first_frame = t_start  # the header's 16-bit first frame is clipped; TRIAL has the 32-bit number
+    if at_limit and raw is not None:
+        present = raw.frames_present()
+        declared = n_long if n_long is not None else n_trial
+        want = min(declared if declared is not None else present, present)
+        if want > n_frames:
+            more = _c3d_frames_beyond(path, raw, n_points, n_frames, want, padding=declared is None)
+            if more is None:
+                warnings.append(f"{name}: the file declares {declared or present} frames but only the first "
+                                f"{n_frames} (the 16-bit limit ezc3d reads) can be read from a C3D that is not Intel "
+                                f"floating-point; using those")
+                n_long = n_trial = None
+            elif more[0].shape[2]:  # (none: only the last block's padding lies past frame 65535)
+                pts = np.concatenate([pts, more[0]], axis=2)
+                res = np.asarray(c["data"]["meta_points"]["residuals"], dtype=float)
+                c["data"]["meta_points"]["residuals"] = np.concatenate([res, more[1].T[None]], axis=2)
+                n_frames = pts.shape[2]
+                if "platform" in c["data"] and len(c["data"]["platform"]):
+                    warnings.append(f"{name}: force plates cover the first {C3D_MAX_HEADER_FRAME} frames only "
+                                    f"(ezc3d reads no analog data past them)")
+            if declared is None and n_frames > C3D_MAX_HEADER_FRAME:
+                said.append(f"POINT:FRAMES is {C3D_MAX_HEADER_FRAME} (the 16-bit limit) with neither "
+                            f"POINT:LONG_FRAMES nor TRIAL:ACTUAL_START_FIELD/ACTUAL_END_FIELD")
+    if raw is not None:
+        n_header = raw.last - raw.first + 1
+        clipped = raw.last == C3D_MAX_HEADER_FRAME and first_frame + n_frames - 1 >= C3D_MAX_HEADER_FRAME
+        if n_header != n_frames and not clipped and raw.first != C3D_MAX_HEADER_FRAME:
+            said.append(f"the header says frames {raw.first}-{raw.last} ({n_header} frames)")
+    if n_param is not None and n_param != n_frames and not (n_param == C3D_MAX_HEADER_FRAME and n_frames > n_param):
         said.append(f"POINT:FRAMES says {n_param}")
+    if n_long is not None and n_long != n_frames:
+        said.append(f"POINT:LONG_FRAMES says {n_long}")
+    if n_trial is not None and n_trial != n_frames and (at_limit or n_frames > C3D_MAX_HEADER_FRAME):
+        said.append(f"TRIAL:ACTUAL_START_FIELD/ACTUAL_END_FIELD say frames {t_start}-{t_end} ({n_trial} frames)")
     if said:
         warnings.append(f"{name}: {' and '.join(said)} but the file holds {n_frames} frames of point data; "
                         f"using the {n_frames} frames present")
@@ -564,6 +707,12 @@ def write_c3d(path: str | Path, trial: MarkerTrial) -> None:
     Points in mm (POINT:UNITS 'mm'), missing samples as (0, 0, 0) with residual -1. Events in the EVENT group
     (CONTEXTS 'Left'/'Right', LABELS 'Foot Strike'/'Foot Off', TIMES (2, n) minutes/seconds). The header first
     frame is ``time_s[0] * rate + 1`` so that :func:`read_c3d` gives back the same time axis.
+
+    Format limits (docs/c3d-long-trials.md): a parameter holds at most 255 entries, so events beyond the first 255
+    go to EVENT:TIMES2, CONTEXTS2, LABELS2, ... (255 each, like POINT:LABELS2), EVENT:USED giving the total. The
+    header frame fields are 16-bit: past frame 65535 the header last frame is 65535, POINT:FRAMES 65535 (stored
+    as -1), and the exact range is in TRIAL:ACTUAL_START_FIELD / ACTUAL_END_FIELD (Vicon: 32-bit frame numbers as
+    two 16-bit words) and POINT:LONG_FRAMES (C-Motion: the frame count as a float).
     """
     import ezc3d
 
@@ -576,11 +725,18 @@ def write_c3d(path: str | Path, trial: MarkerTrial) -> None:
     if abs(f0 - round(f0)) > 1e-3 or round(f0) < 0:
         raise PackmjError(f"{path.name}: trial starts at {trial.time_s[0]:.6g} s, not a frame time of a C3D at "
                           f"{rate:g} Hz ((frame - 1) / rate with frame >= 1)")
+    events = sorted(trial.events, key=lambda e: e.time_s)
+    if len(events) > 32767:
+        raise PackmjError(f"{path.name}: {len(events)} gait events; a C3D EVENT:USED (16-bit) holds at most 32767")
+    first, last = int(round(f0)) + 1, int(round(f0)) + n
+    if last >= 2**31:
+        raise PackmjError(f"{path.name}: frames {first}-{last} exceed the 32-bit TRIAL frame numbers of a C3D")
     c = ezc3d.c3d()
     c["parameters"]["POINT"]["RATE"]["value"] = [rate]
     c["parameters"]["POINT"]["LABELS"]["value"] = list(trial.labels)
     c["parameters"]["POINT"]["UNITS"]["value"] = ["mm"]
-    c["header"]["points"]["first_frame"] = int(round(f0))
+    # The header's first-frame field is 16-bit; ezc3d counts from 0.
+    c["header"]["points"]["first_frame"] = min(first, C3D_MAX_HEADER_FRAME) - 1
     missing = ~np.all(np.isfinite(trial.xyz_m), axis=2)  # (N, K)
     mm = np.where(missing[..., None], 0.0, trial.xyz_m * 1000.0)
     pts = np.ones((4, k, n))
@@ -588,10 +744,30 @@ def write_c3d(path: str | Path, trial: MarkerTrial) -> None:
     c["data"]["points"] = pts
     residuals = np.where(missing.T, -1.0, 0.0)[None]
     c["data"]["meta_points"] = {"residuals": residuals, "camera_masks": np.zeros((7, k, n), dtype=bool)}
-    for ev in sorted(trial.events, key=lambda e: e.time_s):
-        minutes = float(np.floor(ev.time_s / 60.0))
-        c.add_event([minutes, float(ev.time_s - 60.0 * minutes)], context=ev.side.capitalize(),
-                    label=_C3D_EVENT_LABELS[ev.kind])
+    if last > C3D_MAX_HEADER_FRAME:
+        # ezc3d writes header last frame 65535 and POINT:FRAMES -1 (65535); the exact range goes here.
+        c.add_parameter("POINT", "LONG_FRAMES", float(n))
+        for pname, frame in (("ACTUAL_START_FIELD", first), ("ACTUAL_END_FIELD", last)):
+            c.add_parameter("TRIAL", pname, _split_frame_number(frame))
+            c["parameters"]["TRIAL"][pname]["type"] = ezc3d.ezc3d.INT  # add_parameter stores a list as floats
+    if events:
+        minutes = [float(np.floor(ev.time_s / 60.0)) for ev in events]
+        values = {
+            "TIMES": np.array([minutes, [float(ev.time_s - 60.0 * m) for ev, m in zip(events, minutes)]]),
+            "CONTEXTS": [ev.side.capitalize() for ev in events],
+            "LABELS": [_C3D_EVENT_LABELS[ev.kind] for ev in events],
+            "DESCRIPTIONS": [""] * len(events),
+            "SUBJECTS": [""] * len(events),
+            "ICON_IDS": [0] * len(events),
+            "GENERIC_FLAGS": [0] * len(events),
+        }
+        c.add_parameter("EVENT", "USED", len(events))
+        for j, lo in enumerate(range(0, len(events), C3D_MAX_ENTRIES)):
+            hi = lo + C3D_MAX_ENTRIES
+            for pname in _C3D_EVENT_PARAMS:
+                v = values[pname]
+                c.add_parameter("EVENT", pname + (str(j + 1) if j else ""),
+                                v[:, lo:hi] if pname == "TIMES" else v[lo:hi])
 
     def _write(tmp):
         # ezc3d appends '.c3d' to names that do not end in it: write next to tmp, then move onto tmp.
