@@ -130,6 +130,8 @@ def _replay_inputs(args):
         mm = replace(mm, cutoff_hz=args.cutoff)
     if getattr(args, "cycle_side", None):
         mm = replace(mm, cycle_side=args.cycle_side)
+    if getattr(args, "subject", None):
+        mm = replace(mm, subject=args.subject)
     return pack, mm
 
 
@@ -233,6 +235,30 @@ def _write_replay_outputs(args, res, out: Path, rrd: Path | None, prog) -> int:
     if stale:
         print(f"note: {out} also holds {', '.join(stale)} from an earlier run, not from this one"
               + (f" (packmj report {out} writes the report anew)" if "report.html" in stale else ""))
+    return 0
+
+
+def cmd_inspect(args) -> int:
+    from dataclasses import replace
+
+    from .inspection import inspect_trial, inspection_text, marker_map_toml
+    from .markermap import load_marker_map
+    from .response import check_not_inputs, write_atomic
+
+    out = _output_path(args.write_map) if args.write_map else None
+    if out is not None:
+        check_not_inputs([out], [args.trial, args.markers, args.grf])
+    mm = load_marker_map(args.markers)
+    if args.subject:
+        mm = replace(mm, subject=args.subject)
+    if args.cycle_side:
+        mm = replace(mm, cycle_side=args.cycle_side)
+    ins = inspect_trial(args.trial, mm, grf=args.grf)
+    text = marker_map_toml(ins) if out is not None else None
+    print(inspection_text(ins))
+    if out is not None:
+        write_atomic(out, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
+        print(f"wrote {out} (a complete marker map: edit it and pass it with --markers)")
     return 0
 
 
@@ -491,7 +517,8 @@ def build_parser() -> argparse.ArgumentParser:
                        "and DIR/summary.json, and prints a summary. Without pack markers: simulate-only.")
     r.add_argument("trials", nargs="+", metavar="TRIAL")
     r.add_argument("--pack", required=True, metavar="PACK.toml")
-    r.add_argument("--markers", metavar="MAP.toml", help="marker map (default: fallback labels, lab axes detected)")
+    r.add_argument("--markers", metavar="MAP.toml", help="marker map (default: labels matched, lab axes detected)")
+    r.add_argument("--subject", metavar="NAME", help="the subject prefix (NAME:LABEL) of a file with several")
     r.add_argument("--out", required=True, metavar="DIR")
     r.add_argument("--grf", action="append", metavar="GRF.mot",
                    help="OpenSim GRF .mot for a trial (repeat: one per trial, in order)")
@@ -513,6 +540,21 @@ def build_parser() -> argparse.ArgumentParser:
                    "(measured and model), force arrows, time series and gait-cycle curves (open with packmj view)")
     r.set_defaults(func=cmd_replay)
 
+    ip = sub.add_parser("inspect", help="say what replay would use for a trial (labels, trunk set, lab axes, events, "
+                        "cycles) without simulating; write a marker map to edit",
+                        description="Loads a trial as replay does and prints what it found: the labels matched and "
+                        "the fallbacks taken, the trunk landmark set, the lab axes and how they were found, whether "
+                        "it is walking, the gait events and their sources, the cycles, the analysed span and the "
+                        "warnings; or, for a trial replay would refuse, what was found and why. Exit 0 either way "
+                        "(2: unreadable file or bad option).")
+    ip.add_argument("trial", metavar="TRIAL")
+    ip.add_argument("--markers", metavar="MAP.toml", help="marker map (default: labels matched, lab axes detected)")
+    ip.add_argument("--grf", metavar="GRF.mot", help="OpenSim GRF .mot of a TRC trial")
+    ip.add_argument("--subject", metavar="NAME", help="the subject prefix (NAME:LABEL) of a file with several")
+    ip.add_argument("--cycle-side", choices=("left", "right"), help="gait cycle side (default left, or the map's)")
+    ip.add_argument("--write-map", metavar="MAP.toml", help="also write a complete marker map of what was found")
+    ip.set_defaults(func=cmd_inspect)
+
     rp = sub.add_parser("report", help="one self-contained HTML report of a replay, identify or discover folder",
                         description="Reads an output folder of packmj replay (summary.json, cycles.csv), discover "
                         "(discovery.json, discovery_curves.png) or identify (PARAMS.json) and writes one HTML file "
@@ -528,7 +570,8 @@ def build_parser() -> argparse.ArgumentParser:
                        "with --rrd). Opens rerun's viewer (rerun-sdk), or its web viewer on localhost with --web.")
     v.add_argument("inputs", nargs="+", metavar="FILE.rrd|TRIAL")
     v.add_argument("--pack", metavar="PACK.toml", help="pack file (required for trials)")
-    v.add_argument("--markers", metavar="MAP.toml", help="marker map (default: fallback labels, lab axes detected)")
+    v.add_argument("--markers", metavar="MAP.toml", help="marker map (default: labels matched, lab axes detected)")
+    v.add_argument("--subject", metavar="NAME", help="the subject prefix (NAME:LABEL) of a file with several")
     v.add_argument("--grf", action="append", metavar="GRF.mot", help="OpenSim GRF .mot for a TRC trial (repeat)")
     v.add_argument("--engine", choices=("mujoco", "analytic"), default="mujoco")
     v.add_argument("--rrd", metavar="FILE.rrd", help="keep the recording of the trials in this file")

@@ -23,8 +23,10 @@ Velocities and accelerations (CoM, angular rate and acceleration in body axes) c
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
-from scipy.signal import butter, sosfiltfilt
+from scipy.signal import butter, find_peaks, sosfiltfilt
 from scipy.spatial.transform import Rotation
 
 from .errors import PackmjError
@@ -78,30 +80,48 @@ def detect_up(top_m: np.ndarray, bottom_m: np.ndarray) -> tuple[str, float]:
     return _dominant(v)
 
 
-def detect_lab_axes(*, time_s: np.ndarray, top_m: np.ndarray, bottom_m: np.ndarray,
+def detect_lab_axes(*, time_s: np.ndarray, top_m: np.ndarray, bottom_m: np.ndarray | None,
                     travel_m: np.ndarray, front_m: np.ndarray | None, back_m: np.ndarray | None,
-                    up: str = "auto", forward: str = "auto", where: str = "") -> tuple[str, str, str]:
+                    up: str = "auto", forward: str = "auto", where: str = "", bottom_what: str = "feet",
+                    thorax_R: np.ndarray | None = None) -> tuple[str, str, str]:
     """Lab up axis and walking direction (signed axis names) and a sentence saying how they were found.
 
-    top_m / bottom_m (N,3): a high and a low body point (trunk landmark, feet); travel_m (N,3): a point that
-    travels with the body (trunk); front_m / back_m (N,3) or None: points whose difference points forward
-    (toe and heel, or IJ and C7). Lab frame, metres.
+    top_m / bottom_m (N,3): a high and a low body point (trunk landmark; feet or pelvis, named by
+    ``bottom_what``), or bottom_m None; travel_m (N,3): a point that travels with the body (trunk);
+    front_m / back_m (N,3) or None: points whose difference points forward (toe and heel); thorax_R (N,3,3)
+    or None: the thorax frame in lab axes (columns x forward, y up, z right). Lab frame, metres.
+
+    Up: the axis along which the trunk sits above ``bottom``; without one, the thorax's long axis y_t (in
+    walking within ~30 deg of vertical; refused beyond ``UP_DOMINANCE``). Forward: the direction of travel
+    overground; else the feet's heel -> toe; else the thorax's anterior axis x_t.
     """
     how = []
     if up == "auto":
-        up, dom = detect_up(top_m, bottom_m)
-        if dom < UP_DOMINANCE:
-            raise PackmjError(f"{where}: cannot tell the lab's up axis (trunk above feet is not along one lab axis); "
+        if bottom_m is not None:
+            up, dom = detect_up(top_m, bottom_m)
+            what = f"trunk above {bottom_what}"
+        elif thorax_R is not None:
+            up, dom = _dominant(np.nanmean(thorax_R[:, :, 1], axis=0))
+            what = "thorax long axis"
+        else:
+            raise PackmjError(f"{where}: cannot tell the lab's up axis (no foot, pelvis or trunk frame markers); "
                               "set [lab] up in a marker map")
-        how.append(f"up {up} (trunk above feet)")
+        if dom < UP_DOMINANCE:
+            raise PackmjError(f"{where}: cannot tell the lab's up axis ({what} is not along one lab axis); "
+                              "set [lab] up in a marker map")
+        how.append(f"up {up} ({what})")
     iu = _AXIS[up[1]]
     if forward == "auto":
         disp = travel_m[-1] - travel_m[0]
         disp[iu] = 0.0
         speed = float(np.linalg.norm(disp) / (time_s[-1] - time_s[0]))
-        anat = None
+        anat, facing = None, ""
         if front_m is not None:
             anat, _ = _dominant(np.nanmean(front_m - back_m, axis=0), exclude=iu)
+            facing = "feet"
+        elif thorax_R is not None:
+            anat, _ = _dominant(np.nanmean(thorax_R[:, :, 0], axis=0), exclude=iu)
+            facing = "thorax"
         if speed > OVERGROUND_SPEED_MPS:
             forward, _ = _dominant(disp, exclude=iu)
             how.append(f"walking {forward} (overground, {speed:.2f} m/s)")
@@ -110,13 +130,82 @@ def detect_lab_axes(*, time_s: np.ndarray, top_m: np.ndarray, bottom_m: np.ndarr
                                   "check the marker labels or set [lab] forward in a marker map")
         elif anat is not None:
             forward = anat
-            how.append(f"walking {forward} (treadmill or in place, {speed:.2f} m/s travel; facing {anat})")
+            how.append(f"walking {forward} (treadmill or in place, {speed:.2f} m/s travel; {facing} facing {anat})")
         else:
             raise PackmjError(f"{where}: cannot tell the walking direction (no travel, no foot markers); "
                               "set [lab] forward in a marker map")
     if forward[1] == up[1]:
         raise PackmjError(f"{where}: walking direction {forward} is the up axis {up}; check [lab] in the marker map")
     return up, forward, "; ".join(how) if how else "from the marker map"
+
+
+#: Walking step period range, s (step frequency 1.2-3.3 Hz: slow walking to running cadence).
+STEP_PERIOD_S = (0.3, 0.85)
+#: Stride-periodic vertical motion: autocorrelation of the vertical trunk motion at one step at least this...
+STEP_AUTOCORRELATION = 0.5
+#: ... and an RMS of the vertical trunk motion (0.5-6 Hz) at least this, m (walking: 10-20 mm).
+STEP_VERTICAL_RMS_M = 0.004
+
+
+@dataclass(frozen=True)
+class WalkingEvidence:
+    """Whether a trunk track (paper frame: x forward, y up) is walking: travel, or stride-periodic bounce."""
+
+    travel_m: float            # horizontal displacement, first to last sample
+    duration_s: float
+    vertical_rms_m: float      # RMS of the vertical motion, 0.5-6 Hz band
+    step_autocorrelation: float  # its highest autocorrelation peak at a lag in STEP_PERIOD_S (nan: no such peak)
+    step_period_s: float       # the lag of that peak (nan if none)
+
+    @property
+    def overground(self) -> bool:
+        return self.travel_m / self.duration_s > OVERGROUND_SPEED_MPS
+
+    @property
+    def periodic(self) -> bool:
+        return bool(self.step_autocorrelation >= STEP_AUTOCORRELATION and self.vertical_rms_m >= STEP_VERTICAL_RMS_M)
+
+    @property
+    def walking(self) -> bool:
+        return self.overground or self.periodic
+
+    def refusal(self) -> str:
+        """The one-line reason a trial is not walking."""
+        r = "n/a" if not np.isfinite(self.step_autocorrelation) else f"{self.step_autocorrelation:.2f}"
+        return (f"no walking: trunk travel {self.travel_m:.2f} m in {self.duration_s:.1f} s and no stride-periodic "
+                f"vertical motion (vertical RMS {1e3 * self.vertical_rms_m:.1f} mm, step autocorrelation {r}; "
+                f"walking needs > {OVERGROUND_SPEED_MPS:g} m/s travel, or >= {1e3 * STEP_VERTICAL_RMS_M:g} mm and "
+                f">= {STEP_AUTOCORRELATION:g} at a lag of {STEP_PERIOD_S[0]:g}-{STEP_PERIOD_S[1]:g} s)")
+
+
+def walking_evidence(time_s: np.ndarray, trunk_m: np.ndarray) -> WalkingEvidence:
+    """Travel and stride-periodic vertical motion of a trunk point (N,3), paper frame (y up), m."""
+    t = np.asarray(time_s, dtype=float)
+    x = np.asarray(trunk_m, dtype=float)
+    duration = float(t[-1] - t[0])
+    d = x[-1] - x[0]
+    travel = float(np.hypot(d[0], d[2]))
+    rate = (len(t) - 1) / duration
+    v = x[:, 1] - np.polyval(np.polyfit(t - t[0], x[:, 1], 1), t - t[0])
+    hi = min(6.0, 0.4 * rate)
+    sos = butter(2, [0.5, hi], btype="band", fs=rate, output="sos")
+    rms, r_best, lag_best = float(np.sqrt(np.mean(v ** 2))), float("nan"), float("nan")
+    if len(v) > 3 * (2 * sos.shape[0] + 1):
+        v = sosfiltfilt(sos, v)
+        rms = float(np.sqrt(np.mean(v ** 2)))
+        n_max = min(int(np.floor(STEP_PERIOD_S[1] * rate)) + 1, len(v) // 2)
+        if n_max > 2 and rms > 0:
+            lags = np.arange(1, n_max + 1)
+            r = np.array([np.dot(v[:-k], v[k:]) / np.sqrt(np.dot(v[:-k], v[:-k]) * np.dot(v[k:], v[k:]))
+                          for k in lags])
+            # a step period is an interior peak of the autocorrelation after a dip below zero (half a period
+            # out of phase): a slow drift or sway decays monotonically and has none
+            peaks = [int(i) for i in find_peaks(r)[0] if lags[i] >= STEP_PERIOD_S[0] * rate and r[:i].min() < 0]
+            if peaks:
+                j = max(peaks, key=lambda i: r[i])
+                r_best, lag_best = float(r[j]), float(lags[j] / rate)
+    return WalkingEvidence(travel_m=travel, duration_s=duration, vertical_rms_m=rms, step_autocorrelation=r_best,
+                           step_period_s=lag_best)
 
 
 def lowpass(x: np.ndarray, rate_hz: float, cutoff_hz: float, *, order: int = 4, where: str = "") -> np.ndarray:
@@ -160,7 +249,8 @@ def _unit(v: np.ndarray, what: str, where: str) -> np.ndarray:
 def thorax_frame(trunk_set: str, lm: dict[str, np.ndarray], *, where: str = "") -> np.ndarray:
     """R_trunk_to_world (N,3,3) from landmark trajectories lm[role] (N,3), paper frame.
 
-    'isb' / 'isb_no_t8': ISB thorax (Wu et al. 2005), see packmj.markermap; 'shoulders': acromions + sacrum.
+    'isb' / 'isb_no_t8': ISB thorax (Wu et al. 2005); 'shoulders': acromions + sacrum; 'davis': acromions,
+    sacrum and C7 (definitions: packmj.markermap). Works in any right-handed frame (lab or paper).
     """
     if trunk_set in ("isb", "isb_no_t8"):
         ij, c7, px = lm["IJ"], lm["C7"], lm["PX"]
@@ -168,9 +258,10 @@ def thorax_frame(trunk_set: str, lm: dict[str, np.ndarray], *, where: str = "") 
         low = 0.5 * (px + t8)
         y = _unit(0.5 * (ij + c7) - low, "y_t", where)
         z = np.cross(c7 - ij, low - ij)
-    elif trunk_set == "shoulders":
+    elif trunk_set in ("shoulders", "davis"):
         z = _unit(lm["right_acromion"] - lm["left_acromion"], "the acromion line", where)
-        y = 0.5 * (lm["right_acromion"] + lm["left_acromion"]) - lm["sacrum"]
+        top = 0.5 * (lm["right_acromion"] + lm["left_acromion"]) if trunk_set == "shoulders" else lm["C7"]
+        y = top - lm["sacrum"]
         y = _unit(y - np.sum(y * z, axis=1, keepdims=True) * z, "y_t", where)
     else:
         raise PackmjError(f"{where}: unknown trunk landmark set {trunk_set!r}")

@@ -1,20 +1,31 @@
 """The marker map: which labels of a trial file are the trunk landmarks, foot and pelvis markers, and lab facts.
 
 A marker map is a TOML file (README "Marker map"); every key is optional. Without a file, or for a key the
-file leaves out, labels are taken from the documented fallback lists below, first match in the trial wins,
-and the map says which were used.
+file leaves out, labels are matched by packmj.labels (case, subject prefixes and separators ignored; each
+role's synonyms in the protocols in common use, best first), and the map says which were used.
 
 Trunk frame (the paper's and ISB's thorax frame, Wu et al. 2005, J. Biomech. 38:981): origin at IJ;
 y_t from the midpoint of PX and T8 to the midpoint of IJ and C7 (up); z_t normal to the plane of IJ, C7 and
-that lower midpoint, pointing right; x_t = y_t x z_t (forward). Supported landmark sets:
+that lower midpoint, pointing right; x_t = y_t x z_t (forward). Landmark sets, the best one present is used
+(``set = "auto"``), each with its expected error against the ISB thorax:
 
-- ``isb``: C7, T8, IJ, PX, with fallbacks T10 for T8, CLAV for IJ, STRN for PX (Plug-in Gait names).
-- ``isb`` without T8 (or T10): T8 is taken as PX + (C7 - IJ) (equal thorax depth at the top and bottom of the
-  sternum), so y_t runs along PX -> IJ, the sternum. The sternum leans back ~10-20 deg relative to the ISB
-  y axis in most subjects: trunk tilt is biased by that much (README "Limitations").
+- ``isb``: C7, T8, IJ, PX (ISB/IOR names CV7, TV8, SJN, SXS too). With T10 for T8 (and CLAV, STRN for IJ,
+  PX) it is the Plug-in-Gait thorax: T10 lies ~4-5 cm further down the spine than T8, which moves the lower
+  midpoint mostly along y_t: a tilt of the y axis of a few degrees (the kyphosis between T8 and T10).
+- ``isb_no_t8`` (no T8 or T10): T8 is taken as PX + (C7 - IJ) (equal thorax depth at the top and bottom of
+  the sternum), so y_t runs along PX -> IJ, the sternum. The sternum leans back ~10-20 deg relative to the
+  ISB y axis in most subjects: trunk tilt is biased by that much (README "Limitations").
 - ``shoulders``: one sternal marker for IJ, the two acromions and the sacrum (the OpenSim Gait2354 set):
   z_t from the left to the right acromion; y_t from the sacrum to the acromion midpoint, made normal to
-  z_t; x_t = y_t x z_t.
+  z_t; x_t = y_t x z_t. y_t leans forward of the ISB axis by the acromions' lead over the spine (19 deg mean
+  trunk tilt on the shared treadmill trial against ~4-5 deg with the ISB set on the overground C3Ds).
+- ``davis`` (Davis et al. 1991, BTS: C7, both acromions, sacrum; no sternum): z_t from the left to the right
+  acromion; y_t from the sacrum to C7, made normal to z_t; x_t = y_t x z_t. The sacrum-C7 chord spans the
+  lumbar lordosis and thoracic kyphosis: on the three opensim-core overground C3Ds (mid-PSIS for the
+  sacrum) it leans forward of the Plug-in-Gait thorax's y axis by 2.1 +- 0.4, 2.7 +- 0.5 and 3.0 +- 0.6 deg
+  (one subject; tests/test_labels.py), and the sternum's PX -> IJ axis leans back by 15 deg. The acromion
+  line follows shoulder protraction (a few degrees of thorax yaw in arm swing). IJ, the origin the
+  CoM offset is given from, is estimated as C7 + ``C7_TO_IJ_M`` in trunk axes.
 
 Trunk CoM: ``com_offset_m`` from IJ in trunk axes. Default (-0.07, -0.23, 0.0) m from de Leva (1996,
 J. Biomech. 29:1223) for males: the trunk CoM lies 44.86 % of the C7-to-mid-hip length (603.3 mm) below
@@ -28,7 +39,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import PackmjError
+from .labels import PELVIS_GROUPS, SYNONYMS, label_index
 
+#: IJ from C7 in trunk axes, m (the ~0.14 m thorax depth at the top, IJ ~0.04 m below C7: as the CoM default),
+#: for the davis set, which has no sternum marker.
+C7_TO_IJ_M = (0.14, -0.04, 0.0)
 #: Default trunk CoM offset from IJ, trunk axes, m (de Leva 1996; see module docstring).
 DEFAULT_COM_OFFSET_M = (-0.07, -0.23, 0.0)
 #: Default 2 x 2nd-order (forward-backward) Butterworth cut-off, Hz (the paper's 15 Hz).
@@ -42,28 +57,14 @@ DEFAULT_FORCE_THRESHOLD_N = 20.0
 
 AXES = ("+X", "-X", "+Y", "-Y", "+Z", "-Z")
 EVENT_SOURCES = ("auto", "c3d", "forces", "kinematic")
-TRUNK_SETS = ("auto", "isb", "isb_no_t8", "shoulders")
-
-#: Fallback labels, first match wins (ISB names, Plug-in Gait names, OpenSim Gait2354 names).
-FALLBACKS: dict[str, tuple[str, ...]] = {
-    "C7": ("C7",),
-    "T8": ("T8", "T10"),
-    "IJ": ("IJ", "CLAV"),
-    "PX": ("PX", "STRN"),
-    "sternum": ("IJ", "CLAV", "Sternum", "STRN"),
-    "right_acromion": ("RAC", "RACR", "R.Acromium", "R.Acromion", "RSHO"),
-    "left_acromion": ("LAC", "LACR", "L.Acromium", "L.Acromion", "LSHO"),
-    "sacrum": ("SACR", "V.Sacral", "SACRUM"),
-    "left_heel": ("LHEE", "LCAL", "L.Heel"),
-    "right_heel": ("RHEE", "RCAL", "R.Heel"),
-    "left_toe": ("LTOE", "LMT2", "LMT1", "L.Toe.Tip"),
-    "right_toe": ("RTOE", "RMT2", "RMT1", "R.Toe.Tip"),
-}
-#: Pelvis marker groups for the kinematic (Zeni) events, first group fully present wins.
-PELVIS_FALLBACKS = (("LASI", "RASI", "LPSI", "RPSI"), ("L.ASIS", "R.ASIS", "V.Sacral"), ("SACR",), ("V.Sacral",))
+TRUNK_SETS = ("auto", "isb", "isb_no_t8", "shoulders", "davis")
+#: Roles of each landmark set (the set's definition: module docstring).
+SET_ROLES = {"isb": ("C7", "T8", "IJ", "PX"), "isb_no_t8": ("C7", "IJ", "PX"),
+             "shoulders": ("IJ", "right_acromion", "left_acromion", "sacrum"),
+             "davis": ("C7", "right_acromion", "left_acromion", "sacrum")}
 
 _SECTIONS = {
-    "lab": {"up", "forward", "units"},
+    "lab": {"up", "forward", "units", "subject"},
     "thorax": {"set", "C7", "T8", "IJ", "PX", "right_acromion", "left_acromion", "sacrum", "com_offset_m"},
     "events": {"source", "left_heel", "right_heel", "left_toe", "right_toe", "pelvis", "force_threshold_N",
                "cycle_side"},
@@ -78,8 +79,9 @@ class MarkerMap:
     up: str = "auto"
     forward: str = "auto"
     units: str = "auto"
+    subject: str | None = None          # the Name: prefix of one subject's labels (files with several)
     trunk_set: str = "auto"
-    labels: dict = field(default_factory=dict)  # role -> file label (roles: keys of FALLBACKS)
+    labels: dict = field(default_factory=dict)  # role -> file label (roles: keys of packmj.labels.SYNONYMS)
     pelvis: tuple[str, ...] | None = None
     com_offset_m: tuple[float, float, float] = DEFAULT_COM_OFFSET_M
     event_source: str = "auto"
@@ -100,6 +102,7 @@ class ResolvedMap:
     feet: dict                          # role -> label (heels, toes) where present
     pelvis: tuple[str, ...]             # () if none found
     notes: tuple[str, ...]              # fallbacks used, one line each
+    subject: str | None = None          # the subject prefix chosen (None: every label)
 
     @property
     def trunk_labels(self) -> tuple[str, ...]:
@@ -144,6 +147,8 @@ def marker_map_from_dict(doc: dict, source: str = "<marker map>") -> MarkerMap:
         raise PackmjError(f"{source}: [lab] up = {kw['up']!r} and forward = {kw['forward']!r} are the same axis")
     if "units" in lab:
         kw["units"] = _str_choice(lab["units"], f"{source}: [lab] units", ("auto", "mm", "cm", "m"))
+    if "subject" in lab:
+        kw["subject"] = _label(lab["subject"], f"{source}: [lab] subject")
     if "set" in th:
         kw["trunk_set"] = _str_choice(th["set"], f"{source}: [thorax] set", TRUNK_SETS)
     labels = {}
@@ -191,33 +196,41 @@ def load_marker_map(path: str | Path | None) -> MarkerMap:
     return marker_map_from_dict(read_toml(path, "marker map"), source=str(path))
 
 
-def resolve(mm: MarkerMap, has, where: str, explain=None) -> ResolvedMap:
-    """Concrete labels for a trial: ``has(label) -> bool`` tells whether the trial has a usable marker;
-    ``explain(label)``, if given, raises the trial's own error for a label it lacks (computed point, ambiguous
-    duplicate, close matches).
+def resolve(mm: MarkerMap, labels, where: str, explain=None) -> ResolvedMap:
+    """Concrete labels for a trial whose usable labels are ``labels``; ``explain(label)``, if given, raises the
+    trial's own error for a label it lacks (computed point, ambiguous duplicate, close matches).
 
-    A label given in the map must exist (error naming it); a role left out takes the first fallback present.
-    The landmark set is the map's, or with ``set = "auto"`` the first complete one of isb, isb without T8,
-    shoulders.
+    Labels match as packmj.labels says (case, subject prefix, separators). A label given in the map must be in
+    the trial (error naming it); a role left out takes the best synonym present. The landmark set is the
+    map's, or with ``set = "auto"`` the first complete one of isb (isb without T8 when T8/T10 are absent),
+    shoulders, davis.
     """
+    idx = label_index(labels, mm.subject, where=where)
     notes: list[str] = []
+
+    def given(role: str, lab: str, what: str) -> str:
+        got = idx.find(lab)
+        if got is None:
+            if explain is not None:
+                explain(lab)
+            raise PackmjError(f"{where}: marker {lab!r} ({what} in {mm.source}) is not in the trial")
+        if got != lab:
+            notes.append(f"{role}: marker {lab!r} of {mm.source} is {got!r} in the trial")
+        return got
 
     def pick(role: str, required: bool):
         if role in mm.labels:
-            lab = mm.labels[role]
-            if not has(lab):
-                if explain is not None:
-                    explain(lab)
-                raise PackmjError(f"{where}: marker {lab!r} ({role} in {mm.source}) is not in the trial")
-            return lab
-        for i, lab in enumerate(FALLBACKS[role]):
-            if has(lab):
-                if i > 0 or lab != role:
-                    notes.append(f"{role}: using marker {lab!r}")
-                return lab
-        if required:
-            raise KeyError(role)
-        return None
+            return given(role, mm.labels[role], role)
+        found = idx.candidates(role)
+        if not found:
+            if required:
+                raise KeyError(role)
+            return None
+        lab = found[0][1]
+        also = f" (also in the trial: {', '.join(repr(x) for _, x in found[1:])})" if len(found) > 1 else ""
+        if lab != role or also:
+            notes.append(f"{role}: using marker {lab!r}{also}")
+        return lab
 
     def try_set(name: str):
         try:
@@ -231,13 +244,16 @@ def resolve(mm: MarkerMap, has, where: str, explain=None) -> ResolvedMap:
                     notes.append("T8 (and T10) absent: T8 taken as PX + (C7 - IJ); y_t runs along the sternum")
                     return "isb_no_t8", roles
                 return "isb", {**roles, "T8": t8}
-            roles = {"IJ": pick("sternum", True) if "IJ" not in mm.labels else pick("IJ", True)}
-            roles.update({r: pick(r, True) for r in ("right_acromion", "left_acromion", "sacrum")})
-            return "shoulders", roles
+            if name == "shoulders":
+                roles = {"IJ": pick("sternum", True) if "IJ" not in mm.labels else pick("IJ", True)}
+                roles.update({r: pick(r, True) for r in ("right_acromion", "left_acromion", "sacrum")})
+                return "shoulders", roles
+            notes.append("set davis: no sternum marker; IJ estimated from C7 (module packmj.markermap)")
+            return "davis", {r: pick(r, True) for r in SET_ROLES["davis"]}
         except KeyError as e:
             return None, e.args[0]
 
-    sets = ("isb", "shoulders") if mm.trunk_set == "auto" else (mm.trunk_set,)
+    sets = ("isb", "shoulders", "davis") if mm.trunk_set == "auto" else (mm.trunk_set,)
     missing = []
     for name in sets:
         n0 = len(notes)
@@ -245,7 +261,7 @@ def resolve(mm: MarkerMap, has, where: str, explain=None) -> ResolvedMap:
         if got:
             break
         del notes[n0:]
-        missing.append(f"{name}: no {roles} marker (tried {', '.join(FALLBACKS.get(roles, (roles,)))})")
+        missing.append(f"{name}: no {roles} marker (tried {', '.join(SYNONYMS.get(roles, (roles,))[:6])}, ...)")
     else:
         raise PackmjError(f"{where}: no trunk landmark set found ({'; '.join(missing)}); name the markers in a "
                           "marker map [thorax]")
@@ -255,12 +271,12 @@ def resolve(mm: MarkerMap, has, where: str, explain=None) -> ResolvedMap:
         if lab is not None:
             feet[role] = lab
     if mm.pelvis is not None:
-        for lab in mm.pelvis:
-            if not has(lab):
-                if explain is not None:
-                    explain(lab)
-                raise PackmjError(f"{where}: pelvis marker {lab!r} (in {mm.source}) is not in the trial")
-        pelvis = mm.pelvis
+        pelvis = tuple(given("pelvis", lab, "[events] pelvis") for lab in mm.pelvis)
     else:
-        pelvis = next((g for g in PELVIS_FALLBACKS if all(has(x) for x in g)), ())
-    return ResolvedMap(trunk_set=got, trunk=roles, feet=feet, pelvis=tuple(pelvis), notes=tuple(notes))
+        pelvis = ()
+        for group in PELVIS_GROUPS:
+            labs = [mm.labels.get(r) or next((x for _, x in idx.candidates(r)), None) for r in group]
+            if all(labs):
+                pelvis = tuple(labs)
+                break
+    return ResolvedMap(trunk_set=got, trunk=roles, feet=feet, pelvis=pelvis, notes=tuple(notes), subject=idx.subject)

@@ -151,6 +151,17 @@ def _steady_run(pack: Pack, trial: Trial, c0, engine: str) -> tuple[np.ndarray, 
     return tt, run.columns(), x0
 
 
+def trial_cycles(trial: Trial, cycle_side: str = "left"):
+    """The gait cycles a replay uses (packmj.cycles.find_cycles inside the analysed span, none within EDGE_S
+    of its ends) and the rejected ones with their reasons."""
+    cycles, rejected = cyc.find_cycles(trial.events, side=cycle_side, t_start_s=trial.time_s[0] - 1e-6,
+                                       t_end_s=trial.time_s[-1] + 1e-6, return_rejected=True)
+    near = [c for c in cycles if c.start_s < trial.time_s[0] + EDGE_S or c.end_s > trial.time_s[-1] - EDGE_S]
+    rejected = list(rejected) + [cyc.RejectedCycle(c, f"within {EDGE_S:g} s of the trial's start or end (filter and "
+                                                       "spline end effects)") for c in near]
+    return [c for c in cycles if c not in near], rejected
+
+
 def replay_trial(trial: Trial, pack: Pack, *, engine: str = "mujoco", cycle_side: str = "left",
                  sim_mode: str = "steady") -> TrialResult:
     """Simulate one prepared trial, measure its pack (if it has pack markers) and cut both into cycles."""
@@ -162,12 +173,7 @@ def replay_trial(trial: Trial, pack: Pack, *, engine: str = "mujoco", cycle_side
     x0, how = initial_state(pack, trial, meas)
     sim = make_engine(pack, trial.trunk, engine).run(*x0)
     sim.info["initial_state"] = how
-    cycles, rejected = cyc.find_cycles(trial.events, side=cycle_side, t_start_s=trial.time_s[0] - 1e-6,
-                                       t_end_s=trial.time_s[-1] + 1e-6, return_rejected=True)
-    near = [c for c in cycles if c.start_s < trial.time_s[0] + EDGE_S or c.end_s > trial.time_s[-1] - EDGE_S]
-    cycles = [c for c in cycles if c not in near]
-    rejected = list(rejected) + [cyc.RejectedCycle(c, f"within {EDGE_S:g} s of the trial's start or end (filter and "
-                                                       "spline end effects)") for c in near]
+    cycles, rejected = trial_cycles(trial, cycle_side)
     sim_cols = sim.columns()
     meas_cols = meas.columns() if meas is not None else {}
     t = trial.time_s

@@ -8,7 +8,7 @@ trunk CoM motion, and finds the gait events (C3D EVENT group, else force plates 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -16,8 +16,8 @@ import numpy as np
 from . import events as ev
 from .errors import PackmjError
 from .kinematics import (UP_DOMINANCE, body_motion, detect_lab_axes, detect_up, lab_to_paper, lowpass,
-                         lowpass_rotation, thorax_frame)
-from .markermap import MarkerMap, ResolvedMap, resolve
+                         lowpass_rotation, thorax_frame, walking_evidence)
+from .markermap import C7_TO_IJ_M, MarkerMap, ResolvedMap, resolve
 from .mocap import MarkerTrial, fill_gaps, gap_runs, read_trial, usable_window
 from .pack import Pack
 from .trunk import TrunkMotion
@@ -71,8 +71,9 @@ def _pack_labels(raw: MarkerTrial, pack: Pack | None, warnings: list[str]) -> tu
     return present
 
 
-def _event_markers(raw: MarkerTrial, rm: ResolvedMap, cutoff_hz: float, t0: float, t1: float, warnings):
-    """Feet and pelvis markers (lab frame, filtered) over the longest span inside [t0, t1] where all are present.
+def _event_markers(raw: MarkerTrial, rm: ResolvedMap, mm: MarkerMap, t0: float, t1: float, warnings):
+    """Feet and pelvis markers (lab frame, filtered, short gaps filled) over the longest span inside [t0, t1]
+    where all are present.
 
     Returns (time_s, {'lh','rh','lt','rt': (M,3)}, pelvis (M,3)) or None without both heels and a pelvis.
     """
@@ -80,8 +81,12 @@ def _event_markers(raw: MarkerTrial, rm: ResolvedMap, cutoff_hz: float, t0: floa
     if not (labels[0] and labels[1] and rm.pelvis):
         return None
     use = tuple(x for x in labels if x) + tuple(x for x in rm.pelvis if x not in labels)
-    i = (raw.time_s >= t0 - 1e-9) & (raw.time_s <= t1 + 1e-9)
-    ok = np.all([raw.valid(k) for k in use], axis=0) & i
+    i = np.flatnonzero((raw.time_s >= t0 - 1e-9) & (raw.time_s <= t1 + 1e-9))
+    if i.size < 2:
+        return None
+    rows = slice(int(i[0]), int(i[-1]) + 1)
+    tracks = {k: visible_track(raw, k, rows, mm)[0] for k in use}
+    ok = np.all([np.isfinite(v).all(axis=1) for v in tracks.values()], axis=0)
     if not ok.any():
         return None
     # longest run of frames where every event marker is present
@@ -91,20 +96,32 @@ def _event_markers(raw: MarkerTrial, rm: ResolvedMap, cutoff_hz: float, t0: floa
     a, b = starts[k], ends[k]
     if (b - a) / raw.rate_hz < 0.5:
         return None
-    if (b - a) < i.sum():
-        warnings.append(f"kinematic events from {raw.time_s[a]:.3f}-{raw.time_s[b - 1]:.3f} s only "
+    t = raw.time_s[rows]
+    if (b - a) < len(t):
+        warnings.append(f"kinematic events from {t[a]:.3f}-{t[b - 1]:.3f} s only "
                         "(foot/pelvis markers missing elsewhere)")
-    pick = {k: lowpass(raw.marker(k)[a:b], raw.rate_hz, cutoff_hz, where=str(raw.path)) for k in use}
-    return raw.time_s[a:b], {role: pick[lab] for role, lab in zip(("lh", "rh", "lt", "rt"), labels) if lab}, \
+    pick = {k: v[a:b] for k, v in tracks.items()}
+    return t[a:b], {role: pick[lab] for role, lab in zip(("lh", "rh", "lt", "rt"), labels) if lab}, \
         np.mean([pick[k] for k in rm.pelvis], axis=0)
 
 
-def load_trial(path: str | Path, mm: MarkerMap, *, pack: Pack | None = None, grf: str | Path | None = None) -> Trial:
-    """Read and prepare one trial (see module docstring). pack: supplies [pack.markers] (None: trunk only)."""
+def _found(findings: dict | None, **kw) -> None:
+    if findings is not None:
+        findings.update(kw)
+
+
+def load_trial(path: str | Path, mm: MarkerMap, *, pack: Pack | None = None, grf: str | Path | None = None,
+               findings: dict | None = None) -> Trial:
+    """Read and prepare one trial (see module docstring). pack: supplies [pack.markers] (None: trunk only).
+
+    findings: a dict filled as the steps succeed (the raw trial, the matched labels, span, lab axes, walking
+    evidence, events), so that ``packmj inspect`` can say what was found before a refusal."""
     path = Path(path)
     raw = read_trial(path, units=None if mm.units == "auto" else mm.units, grf=grf)
     warnings = list(raw.warnings)
-    rm = resolve(mm, raw.has, str(path), explain=raw.marker)
+    _found(findings, raw=raw, warnings=warnings)
+    rm = resolve(mm, [x for x in raw.labels if raw.has(x)], str(path), explain=raw.marker)
+    _found(findings, matched=rm)
     pack_labels = _pack_labels(raw, pack, warnings)
     if grf is not None and path.suffix.lower() == ".c3d":
         raise PackmjError(f"{path}: --grf is for TRC trials; a C3D carries its own force plates")
@@ -113,60 +130,68 @@ def load_trial(path: str | Path, mm: MarkerMap, *, pack: Pack | None = None, grf
     t = win.time_s
     # Exact uniform time axis (the file's rate), as the engines step on it.
     t = t[0] + np.arange(len(t)) / win.rate_hz
+    _found(findings, span_s=(float(t[0]), float(t[-1])), frames=len(t), first_frame=win.first_frame)
     lm_lab = {role: win.marker(lab) for role, lab in rm.trunk.items()}
+    rows = slice(win.first_frame - raw.first_frame, win.first_frame - raw.first_frame + len(t))
 
     # Lab axes -> paper frame.
-    feet = _event_markers(raw, rm, mm.cutoff_hz, t[0], t[-1], warnings)
-    top = lm_lab["IJ"]
+    where = str(path)
+    R_lab = thorax_frame(rm.trunk_set, lm_lab, where=where)  # unfiltered, lab axes
+    feet = _event_markers(raw, rm, mm, t[0], t[-1], warnings)
+    top = lm_lab["IJ"] if "IJ" in lm_lab else lm_lab["C7"]
+    front = back = None
+    bottom_what = "feet"
     if feet is not None:
         ft, fm, pelvis = feet
         i0 = np.searchsorted(t, ft[0] - 1e-9)
         n = min(len(ft), len(t) - i0)
         bottom = np.full_like(top, np.nan)
         bottom[i0:i0 + n] = 0.5 * (fm["lh"][:n] + fm["rh"][:n])
-        front = back = None
         if "lt" in fm and "rt" in fm:
             front = np.full_like(top, np.nan)
             back = np.full_like(top, np.nan)
             front[i0:i0 + n] = 0.5 * (fm["lt"][:n] + fm["rt"][:n])
             back[i0:i0 + n] = bottom[i0:i0 + n]
+    elif rm.pelvis:
+        bottom = np.mean([raw.marker(x)[rows] for x in rm.pelvis], axis=0)
+        bottom_what = "pelvis"
     else:
         bottom = lm_lab.get("sacrum")
-        front = back = None
-    if front is None:
-        if "C7" in lm_lab:
-            front, back = lm_lab["IJ"], lm_lab["C7"]
-        elif "sacrum" in lm_lab:
-            front, back = lm_lab["IJ"], lm_lab["sacrum"]
-    if bottom is None:
-        if mm.up == "auto":
-            raise PackmjError(f"{path}: cannot tell the lab's up axis without foot or pelvis markers; set [lab] up")
-        bottom = top
+        bottom_what = "sacrum"
+    if bottom is not None and not np.isfinite(bottom).all(axis=1).any():
+        bottom = None
     up, fwd, how = detect_lab_axes(time_s=t, top_m=top, bottom_m=bottom, travel_m=top, front_m=front, back_m=back,
-                                   up=mm.up, forward=mm.forward, where=str(path))
+                                   up=mm.up, forward=mm.forward, where=where, bottom_what=bottom_what,
+                                   thorax_R=R_lab)
     if mm.up != "auto":  # a map's axis is checked against the markers where they can tell
-        seen, dominance = detect_up(top, bottom)
+        seen, dominance = detect_up(top, bottom) if bottom is not None else (mm.up, 0.0)
         if dominance >= UP_DOMINANCE and seen != mm.up:
             raise PackmjError(f"{path}: the marker map says [lab] up = {mm.up!r} but the trunk sits above the feet "
                               f"along {seen}; fix [lab] up")
+    _found(findings, lab_up=up, lab_forward=fwd, lab_how=how)
     R = lab_to_paper(up, fwd)
+    walk = walking_evidence(t, np.mean(list(lm_lab.values()), axis=0) @ R.T)
+    _found(findings, walking=walk)
+    if not walk.walking:
+        raise PackmjError(f"{path}: {walk.refusal()}; lab axes found: {how}")
 
     def to_paper(x):
         return x @ R.T
 
-    where = str(path)
     markers = {k: lowpass(to_paper(win.marker(k)), win.rate_hz, mm.cutoff_hz, where=where) for k in rm.trunk_labels}
     lm = {role: markers[lab] for role, lab in rm.trunk.items()}
     R_trunk = thorax_frame(rm.trunk_set, lm, where=where)
     if 0 < mm.orientation_cutoff_hz < mm.cutoff_hz:
         R_trunk = lowpass_rotation(R_trunk, win.rate_hz, mm.orientation_cutoff_hz, where=where)
+    if "IJ" not in lm:  # davis: IJ estimated from C7 (packmj.markermap)
+        lm["IJ"] = lm["C7"] + R_trunk @ np.asarray(C7_TO_IJ_M)
     tilt = np.degrees(np.arccos(np.clip(np.mean(R_trunk[:, 1, 1]), -1, 1)))
     if tilt > 45.0:
         raise PackmjError(f"{path}: the trunk leans {tilt:.0f} deg from vertical on average: check [lab] up / "
                           "forward and the thorax labels in the marker map")
     # The CoM is IJ + R offset; on a rigid thorax it is equally the landmarks' centroid + R (offset - centroid
     # in trunk axes), which averages the landmarks' noise instead of taking IJ's alone.
-    cen = np.mean([lm[k] for k in rm.trunk], axis=0)
+    cen = np.mean([lm[k] for k in rm.trunk], axis=0)  # the measured landmarks (not an estimated IJ)
     cen_local = np.mean(np.einsum("nji,nj->ni", R_trunk, cen - lm["IJ"]), axis=0)
     trunk = body_motion(t, cen, R_trunk, np.asarray(mm.com_offset_m) - cen_local, source=f"{path} trunk")
     if pack_labels:
@@ -211,12 +236,31 @@ def _on_plate(events, plate, R, kw, warnings):
         if e.kind == "heel_strike":
             heel = kw["heel_left_m"] if e.side == "left" else kw["heel_right_m"]
             h = np.array([np.interp(e.time_s, kw["marker_time_s"], heel[:, j]) for j in (0, 2)])
-            if not (lo[0] <= h[0] <= hi[0] and lo[2] <= h[1] <= hi[2]):
+            if np.isfinite(h).all() and not (lo[0] <= h[0] <= hi[0] and lo[2] <= h[1] <= hi[2]):
                 warnings.append(f"{plate.name}: {e.side} heel strike at {e.time_s:.3f} s dropped: the heel is off "
                                 "the plate (the foot landed partly off it)")
                 continue
         out.append(e)
     return out
+
+
+def visible_track(raw: MarkerTrial, label: str, rows: slice, mm: MarkerMap, R: np.ndarray | None = None):
+    """One marker over ``rows`` (rotated by R if given), short gaps (<= [processing] max_gap_s) filled, each
+    visible stretch low-passed on its own, NaN where unseen; stretches too short to filter are dropped.
+    Returns (track (M,3), frames filled)."""
+    max_frames = int(round(mm.max_gap_s * raw.rate_hz))
+    min_len = max(int(0.3 * raw.rate_hz), 16)
+    x0 = raw.marker(label)[rows]
+    x0 = x0 if R is None else x0 @ R.T
+    seen = np.isfinite(x0).all(axis=1)
+    x = fill_gaps(raw.time_s[rows], x0, seen, max_frames)
+    ok = np.isfinite(x).all(axis=1)
+    y = np.full_like(x, np.nan)
+    gs, ge = gap_runs(~ok)  # runs of visible frames
+    for a, b in zip(gs, ge + 1):
+        if b - a >= min_len:
+            y[a:b] = lowpass(x[a:b], raw.rate_hz, mm.cutoff_hz, where=str(raw.path)) if mm.cutoff_hz > 0 else x[a:b]
+    return y, int(ok.sum() - seen.sum())
 
 
 def _pack_tracks(raw: MarkerTrial, pack: Pack, labels, rows: slice, mm: MarkerMap, R: np.ndarray, warnings):
@@ -225,21 +269,11 @@ def _pack_tracks(raw: MarkerTrial, pack: Pack, labels, rows: slice, mm: MarkerMa
     Short gaps are filled; a marker missing for longer is left out in those frames (the rigid fit uses the
     others: >= 3, not collinear, in every frame). Each visible stretch is filtered on its own; stretches too
     short to filter are dropped."""
-    max_frames = int(round(mm.max_gap_s * raw.rate_hz))
-    min_len = max(int(0.3 * raw.rate_hz), 16)
     out = {}
     for lab in labels:
-        x0 = raw.marker(lab)[rows] @ R.T
-        x = fill_gaps(raw.time_s[rows], x0, np.isfinite(x0).all(axis=1), max_frames)
-        ok = np.isfinite(x).all(axis=1)
-        filled = int(ok.sum() - np.isfinite(x0).all(axis=1).sum())
+        y, filled = visible_track(raw, lab, rows, mm, R)
         if filled:
             warnings.append(f"pack marker {lab}: {filled} frame(s) of short gaps filled by cubic spline")
-        y = np.full_like(x, np.nan)
-        gs, ge = gap_runs(~ok)  # runs of visible frames
-        for a, b in zip(gs, ge + 1):
-            if b - a >= min_len:
-                y[a:b] = lowpass(x[a:b], raw.rate_hz, mm.cutoff_hz, where=str(raw.path)) if mm.cutoff_hz > 0 else x[a:b]
         if np.isfinite(y).all(axis=1).any():
             out[lab] = y
             missing = int((~np.isfinite(y).all(axis=1)).sum())
@@ -302,9 +336,12 @@ def _find_events(raw: MarkerTrial, mm: MarkerMap, rm: ResolvedMap, R: np.ndarray
             if want == "forces" and not found:
                 raise PackmjError(f"{raw.path}: [events] source = \"forces\" but the force data give no foot contact "
                                   f"above {mm.force_threshold_N:g} N")
+            plate_source = "grf" if all(p.side for p in raw.plates) else "forceplate"
             if len(hs) >= 2 or want == "forces":
-                return sorted(found, key=lambda e: e.time_s), ("grf" if all(p.side for p in raw.plates) else "forceplate")
+                return sorted(found, key=lambda e: e.time_s), plate_source
             tried.append(f"force plates give {len(hs)} {mm.cycle_side} heel strike(s), a cycle needs 2")
+            if found and feet is not None:
+                return _plates_and_kinematics(found, plate_source, feet, R, warnings)
         else:
             if want == "forces":
                 raise PackmjError(f"{raw.path}: [events] source = \"forces\" but the trial has no force plates or "
@@ -316,9 +353,45 @@ def _find_events(raw: MarkerTrial, mm: MarkerMap, rm: ResolvedMap, R: np.ndarray
                               "([events] left_heel, right_heel, pelvis in the marker map)")
         warnings.append(f"no gait events ({'; '.join(tried)}; no heel/pelvis markers): no cycles")
         return [], "none"
-    ft, fm, pelvis = feet
-    found = ev.events_kinematic(ft, fm["lh"] @ R.T, fm["rh"] @ R.T, fm["lt"] @ R.T if "lt" in fm else None,
-                                fm["rt"] @ R.T if "rt" in fm else None, pelvis @ R.T)
+    found = _kinematic_events(feet, R)
     if tried and want == "auto":
         warnings.append(f"gait events from foot kinematics (Zeni): {'; '.join(tried)}")
     return sorted(found, key=lambda e: e.time_s), "kinematic"
+
+
+def _kinematic_events(feet, R: np.ndarray) -> list[ev.GaitEvent]:
+    ft, fm, pelvis = feet
+    return ev.events_kinematic(ft, fm["lh"] @ R.T, fm["rh"] @ R.T, fm["lt"] @ R.T if "lt" in fm else None,
+                               fm["rt"] @ R.T if "rt" in fm else None, pelvis @ R.T)
+
+
+#: A kinematic event this close to a plate event of the same foot and kind is the same event, s (Zeni's events
+#: agree with plate contact within ~40 ms on the shared C3Ds; a step is ~0.5 s).
+SAME_EVENT_S = 0.15
+
+
+def _plates_and_kinematics(plate_events, plate_source: str, feet, R: np.ndarray, warnings):
+    """Plate events where the plates saw the foot, kinematic (Zeni) events elsewhere.
+
+    Every plate event is kept; a kinematic event within SAME_EVENT_S of a plate event of the same foot and
+    kind is that event and is dropped. The others are shifted by the median plate-minus-kinematic time of the
+    matched pairs of their kind (Zeni's systematic offset from contact, measured on this trial), so that a
+    cycle between a plate event and a kinematic one is not biased by it; unshifted where none matched."""
+    kin = _kinematic_events(feet, R)
+    pairs = {}
+    keep = []
+    for k in kin:
+        match = [p for p in plate_events if p.side == k.side and p.kind == k.kind
+                 and abs(p.time_s - k.time_s) < SAME_EVENT_S]
+        if match:
+            pairs.setdefault(k.kind, []).append(min(match, key=lambda p: abs(p.time_s - k.time_s)).time_s - k.time_s)
+        else:
+            keep.append(k)
+    shift = {kind: float(np.median(d)) for kind, d in pairs.items()}
+    keep = [replace(k, time_s=k.time_s + shift.get(k.kind, 0.0)) for k in keep]
+    said = ", ".join(f"{kind} by {1e3 * v:+.0f} ms ({len(pairs[kind])} matched)" for kind, v in shift.items())
+    warnings.append(f"gait events: {len(plate_events)} from the force plates, {len(keep)} from foot kinematics (Zeni) "
+                    f"where the plates saw no contact" + (f", shifted to the plates' timing: {said}" if said else
+                                                          ", unshifted (no kinematic event matched a plate event)")
+                    + "; the plates alone give fewer heel strikes than a cycle needs")
+    return ev.sort_events(list(plate_events) + keep), f"{plate_source}+kinematic"

@@ -1,6 +1,7 @@
 """Replay acceptance: both real datasets, and the virtual-lab round trip (truth -> C3D -> replay)."""
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -47,7 +48,10 @@ EVENT_TOL_S = 0.02       # SOURCE.md gives event times to 10 ms
 
 @pytest.fixture(scope="module")
 def c3d_replay():
-    return replay([c3d(n) for n in C3D_STRIDES], pm.default_pack(), load_marker_map(MAP_PIG))
+    # SOURCE.md's strides and excursions are over Zeni's strides: events from foot kinematics alone (by default the
+    # plates' own events replace Zeni's where a plate saw the foot: tests/test_trial.py)
+    return replay([c3d(n) for n in C3D_STRIDES], pm.default_pack(),
+                  replace(load_marker_map(MAP_PIG), event_source="kinematic"))
 
 
 @pytest.fixture(scope="module")
@@ -65,6 +69,7 @@ def test_c3d_trials_strides_axes_and_excursion_match_source(c3d_replay):
         assert len(t["strides"]) == 1
         s = t["strides"][0]
         assert s["side"] == gold["side"]
+        assert t["event_source"] == "kinematic"
         assert s["start_s"] == pytest.approx(gold["start_s"], abs=EVENT_TOL_S)
         assert s["end_s"] == pytest.approx(gold["end_s"], abs=EVENT_TOL_S)
         for lab, v in gold["p2p_mm"].items():

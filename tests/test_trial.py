@@ -8,7 +8,7 @@ import pytest
 
 import packmj as pm
 from packmj.markermap import MarkerMap, load_marker_map, marker_map_from_dict, resolve
-from packmj.trial import load_trial, unloaded_offset_N
+from packmj.trial import SAME_EVENT_S, load_trial, unloaded_offset_N
 
 from datafiles import gait_file
 
@@ -25,16 +25,16 @@ def c3d(name: str) -> Path:
 
 def test_default_map_resolves_fallbacks_and_sets():
     labels = {"C7", "T10", "CLAV", "STRN", "LCAL", "RCAL", "LMT2", "RMT2", "LASI", "RASI", "LPSI", "RPSI"}
-    rm = resolve(MarkerMap(), labels.__contains__, "x.c3d")
+    rm = resolve(MarkerMap(), labels, "x.c3d")
     assert rm.trunk_set == "isb" and rm.trunk == {"C7": "C7", "IJ": "CLAV", "PX": "STRN", "T8": "T10"}
     assert rm.pelvis == ("LASI", "RASI", "LPSI", "RPSI") and rm.feet["left_heel"] == "LCAL"
     assert "T8: using marker 'T10'" in rm.notes
-    rm = resolve(MarkerMap(), (labels - {"T10"}).__contains__, "x.c3d")
+    rm = resolve(MarkerMap(), (labels - {"T10"}), "x.c3d")
     assert rm.trunk_set == "isb_no_t8" and "T8" not in rm.trunk
-    rm = resolve(MarkerMap(trunk_set="isb_no_t8"), labels.__contains__, "x.c3d")  # forced, although T10 exists
+    rm = resolve(MarkerMap(trunk_set="isb_no_t8"), labels, "x.c3d")  # forced, although T10 exists
     assert rm.trunk_set == "isb_no_t8" and set(rm.trunk) == {"C7", "IJ", "PX"}
     os_labels = {"Sternum", "R.Acromium", "L.Acromium", "V.Sacral", "L.Heel", "R.Heel"}
-    rm = resolve(MarkerMap(), os_labels.__contains__, "x.trc")
+    rm = resolve(MarkerMap(), os_labels, "x.trc")
     assert rm.trunk_set == "shoulders" and rm.trunk["IJ"] == "Sternum" and rm.trunk["sacrum"] == "V.Sacral"
 
 
@@ -48,9 +48,9 @@ def test_map_errors_name_the_key_and_value(tmp_path):
     with pytest.raises(pm.PackmjError, match=r"com_offset_m"):
         marker_map_from_dict({"thorax": {"com_offset_m": [0, 0]}}, "m.toml")
     with pytest.raises(pm.PackmjError, match=r"marker 'XX' \(C7 in m.toml\) is not in the trial"):
-        resolve(marker_map_from_dict({"thorax": {"C7": "XX"}}, "m.toml"), {"C7"}.__contains__, "t.c3d")
+        resolve(marker_map_from_dict({"thorax": {"C7": "XX"}}, "m.toml"), {"C7"}, "t.c3d")
     with pytest.raises(pm.PackmjError, match="no trunk landmark set found"):
-        resolve(MarkerMap(), {"C7"}.__contains__, "t.c3d")
+        resolve(MarkerMap(), {"C7"}, "t.c3d")
     (tmp_path / "bad.toml").write_text("[lab\n")
     with pytest.raises(pm.PackmjError, match="not valid TOML"):
         load_marker_map(tmp_path / "bad.toml")
@@ -83,10 +83,28 @@ def test_plate_events_agree_with_kinematic_events(name):
     assert matched >= 2
 
 
-def test_auto_events_fall_back_to_kinematics_when_plates_give_no_cycle():
-    t = load_trial(c3d("walking2.c3d"), load_marker_map(MAP_PIG))
-    assert t.event_source == "kinematic"
-    assert any("foot kinematics (Zeni)" in w for w in t.warnings)
+def test_auto_events_combine_plates_and_kinematics_when_plates_give_no_cycle():
+    """walking2's two plates give one left heel strike: every plate event is kept, Zeni's events fill in where no
+    plate saw the foot, shifted by the median plate-minus-Zeni time of the matched pairs of their kind."""
+    mm = load_marker_map(MAP_PIG)
+    t = load_trial(c3d("walking2.c3d"), mm)
+    assert t.event_source == "forceplate+kinematic"
+    assert any("from the force plates" in w and "foot kinematics (Zeni)" in w for w in t.warnings)
+    plates = load_trial(c3d("walking2.c3d"), replace(mm, event_source="forces")).events
+    zeni = load_trial(c3d("walking2.c3d"), replace(mm, event_source="kinematic")).events
+    assert [e for e in t.events if e.source == "forceplate"] == list(plates)
+
+    def matched(k):
+        return [p for p in plates if (p.side, p.kind) == (k.side, k.kind) and abs(p.time_s - k.time_s) < SAME_EVENT_S]
+
+    shift = {kind: np.median([matched(k)[0].time_s - k.time_s for k in zeni if k.kind == kind and matched(k)])
+             for kind in ("heel_strike", "toe_off")}
+    expect = sorted((round(k.time_s + shift[k.kind], 9), k.side, k.kind) for k in zeni if not matched(k))
+    got = sorted((round(e.time_s, 9), e.side, e.kind) for e in t.events if e.source == "kinematic")
+    assert got == expect and len(got) >= 2
+    assert 0.0 < shift["heel_strike"] < HS_AGREE_S  # Zeni's heel strikes come early (docstring above)
+    hs = [e for e in t.events if e.kind == "heel_strike" and e.side == "left"]
+    assert len(hs) == 2  # one full left cycle, as with Zeni alone
 
 
 def test_lab_axes_from_the_map_override_detection_and_are_checked():
