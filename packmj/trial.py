@@ -17,6 +17,7 @@ from . import events as ev
 from .errors import PackmjError
 from .kinematics import (UP_DOMINANCE, body_motion, detect_lab_axes, detect_up, lab_to_paper, lowpass,
                          lowpass_rotation, thorax_frame, walking_evidence)
+from .labels import label_index
 from .markermap import C7_TO_IJ_M, MarkerMap, ResolvedMap, resolve
 from .mocap import MarkerTrial, fill_gaps, gap_runs, read_trial, usable_window
 from .pack import Pack
@@ -55,19 +56,26 @@ class Trial:
         return np.stack([self.markers[k] for k in self.pack_labels], axis=1)
 
 
-def _pack_labels(raw: MarkerTrial, pack: Pack | None, warnings: list[str]) -> tuple[str, ...]:
+def _pack_labels(raw: MarkerTrial, pack: Pack | None, subject: str | None, warnings: list[str]) -> dict:
+    """The pack file's markers found in the trial: {pack label: file label}, matched as the trunk's labels are
+    (packmj.labels: exact spelling, else case, subject prefix and separators ignored)."""
     if pack is None or not pack.markers_m:
-        return ()
-    present = tuple(k for k in pack.marker_labels if raw.has(k))
-    missing = [k for k in pack.marker_labels if not raw.has(k)]
+        return {}
+    idx = label_index([x for x in raw.labels if raw.has(x)], subject, where=str(raw.path))
+    found = {k: idx.find(k) for k in pack.marker_labels}
+    present = {k: v for k, v in found.items() if v is not None}
+    missing = [k for k, v in found.items() if v is None]
     if not present:
         warnings.append(f"no pack markers ({', '.join(pack.marker_labels[:3])}, ...) in the trial: simulate-only")
-        return ()
+        return {}
     if len(present) < 3:
         raise PackmjError(f"{raw.path}: only {len(present)} of the pack's {len(pack.marker_labels)} markers are in the "
                           f"trial ({', '.join(present)}); the pack pose needs at least 3")
     if missing:
         warnings.append(f"pack markers not in the trial: {', '.join(missing)}; fitting the pose to {len(present)}")
+    renamed = [f"{k} = {v!r}" for k, v in present.items() if k != v]
+    if renamed:
+        warnings.append(f"pack markers matched by name: {', '.join(renamed)}")
     return present
 
 
@@ -122,7 +130,7 @@ def load_trial(path: str | Path, mm: MarkerMap, *, pack: Pack | None = None, grf
     _found(findings, raw=raw, warnings=warnings)
     rm = resolve(mm, [x for x in raw.labels if raw.has(x)], str(path), explain=raw.marker)
     _found(findings, matched=rm)
-    pack_labels = _pack_labels(raw, pack, warnings)
+    pack_files = _pack_labels(raw, pack, rm.subject, warnings)
     if grf is not None and path.suffix.lower() == ".c3d":
         raise PackmjError(f"{path}: --grf is for TRC trials; a C3D carries its own force plates")
     win = usable_window(raw, rm.trunk_labels, max_fill_s=mm.max_gap_s)
@@ -194,9 +202,10 @@ def load_trial(path: str | Path, mm: MarkerMap, *, pack: Pack | None = None, grf
     cen = np.mean([lm[k] for k in rm.trunk], axis=0)  # the measured landmarks (not an estimated IJ)
     cen_local = np.mean(np.einsum("nji,nj->ni", R_trunk, cen - lm["IJ"]), axis=0)
     trunk = body_motion(t, cen, R_trunk, np.asarray(mm.com_offset_m) - cen_local, source=f"{path} trunk")
-    if pack_labels:
+    pack_labels: tuple[str, ...] = ()
+    if pack_files:
         i0 = win.first_frame - raw.first_frame
-        pk = _pack_tracks(raw, pack, pack_labels, slice(i0, i0 + len(t)), mm, R, warnings)
+        pk = _pack_tracks(raw, pack, pack_files, slice(i0, i0 + len(t)), mm, R, warnings)
         pack_labels = tuple(pk)
         markers.update(pk)
 
@@ -263,15 +272,16 @@ def visible_track(raw: MarkerTrial, label: str, rows: slice, mm: MarkerMap, R: n
     return y, int(ok.sum() - seen.sum())
 
 
-def _pack_tracks(raw: MarkerTrial, pack: Pack, labels, rows: slice, mm: MarkerMap, R: np.ndarray, warnings):
-    """Filtered pack marker positions (paper frame) over the trunk's span, NaN where a marker is not seen.
+def _pack_tracks(raw: MarkerTrial, pack: Pack, labels: dict, rows: slice, mm: MarkerMap, R: np.ndarray, warnings):
+    """Filtered pack marker positions (paper frame) over the trunk's span, NaN where a marker is not seen, keyed
+    by the pack file's labels (``labels``: pack label -> file label).
 
     Short gaps are filled; a marker missing for longer is left out in those frames (the rigid fit uses the
     others: >= 3, not collinear, in every frame). Each visible stretch is filtered on its own; stretches too
     short to filter are dropped."""
     out = {}
-    for lab in labels:
-        y, filled = visible_track(raw, lab, rows, mm, R)
+    for lab, file_lab in labels.items():
+        y, filled = visible_track(raw, file_lab, rows, mm, R)
         if filled:
             warnings.append(f"pack marker {lab}: {filled} frame(s) of short gaps filled by cubic spline")
         if np.isfinite(y).all(axis=1).any():

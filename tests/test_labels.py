@@ -176,3 +176,29 @@ def test_walking_evidence_tells_walking_from_standing_and_swaying():
     # a tiny periodic tremor below the amplitude floor is not walking either
     tremor = np.column_stack([0 * t, 1.3 + 0.5 * STEP_VERTICAL_RMS_M * np.cos(2 * np.pi * 2 * t), 0 * t])
     assert not walking_evidence(t, tremor).walking
+
+
+def test_subject_prefixed_virtual_lab_trial_replays_as_the_plain_one(tmp_path):
+    """A Vicon-style export (every label 'Subj:LABEL', trunk and pack markers alike) loads as the plain file:
+    the same trunk motion, the same measured pack markers, no map."""
+    from dataclasses import replace
+
+    from packmj.cli import main
+    from packmj.mocap import read_c3d, write_c3d
+    from packmj.pack import load_pack
+    from packmj.trial import load_trial
+
+    lab = tmp_path / "lab"
+    assert main(["synth", "--pack", "models/default_pack.toml", "--out", str(lab), "--cycles", "3",
+                 "--noise-mm", "0.5"]) == 0
+    raw = read_c3d(lab / "trial.c3d")
+    prefixed = tmp_path / "prefixed.c3d"
+    write_c3d(prefixed, replace(raw, labels=tuple(f"Subj:{x}" for x in raw.labels)))
+    pack = load_pack(lab / "pack.toml")
+    a = load_trial(lab / "trial.c3d", MarkerMap(), pack=pack)
+    b = load_trial(prefixed, MarkerMap(), pack=pack)
+    assert b.resolved.trunk == {k: f"Subj:{v}" for k, v in a.resolved.trunk.items()}
+    assert b.pack_labels == a.pack_labels and len(a.pack_labels) >= 3
+    np.testing.assert_array_equal(b.trunk.samples.pos_m, a.trunk.samples.pos_m)
+    np.testing.assert_array_equal(b.pack_markers_m(), a.pack_markers_m())
+    assert any("pack markers matched by name" in w for w in b.warnings)
