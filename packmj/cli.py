@@ -116,22 +116,29 @@ def _rrd_path(path: str, out_dir: Path | None = None) -> Path:
     return p
 
 
+def _marker_map(args):
+    """The marker map of --markers (default: everything matched and detected), with --subject applied."""
+    from dataclasses import replace
+
+    from .markermap import load_marker_map
+
+    mm = load_marker_map(args.markers)
+    return replace(mm, subject=args.subject) if getattr(args, "subject", None) else mm
+
+
 def _replay_inputs(args):
     """The pack, the marker map (with --cutoff / --cycle-side applied) of a replay-like command."""
     from dataclasses import replace
 
-    from .markermap import load_marker_map
     from .pack import load_pack
 
     pack = load_pack(args.pack)
-    mm = load_marker_map(args.markers)
+    mm = _marker_map(args)
     if getattr(args, "cutoff", None) is not None:
         _finite("--cutoff", args.cutoff, 0.0, 1e4, "a cut-off frequency >= 0 Hz (0: no filter)")
         mm = replace(mm, cutoff_hz=args.cutoff)
     if getattr(args, "cycle_side", None):
         mm = replace(mm, cycle_side=args.cycle_side)
-    if getattr(args, "subject", None):
-        mm = replace(mm, subject=args.subject)
     return pack, mm
 
 
@@ -242,15 +249,12 @@ def cmd_inspect(args) -> int:
     from dataclasses import replace
 
     from .inspection import inspect_trial, inspection_text, marker_map_toml
-    from .markermap import load_marker_map
     from .response import check_not_inputs, write_atomic
 
     out = _output_path(args.write_map) if args.write_map else None
     if out is not None:
         check_not_inputs([out], [args.trial, args.markers, args.grf])
-    mm = load_marker_map(args.markers)
-    if args.subject:
-        mm = replace(mm, subject=args.subject)
+    mm = _marker_map(args)
     if args.cycle_side:
         mm = replace(mm, cycle_side=args.cycle_side)
     ins = inspect_trial(args.trial, mm, grf=args.grf)
@@ -264,12 +268,11 @@ def cmd_inspect(args) -> int:
 
 def cmd_discover(args) -> int:
     from .discovery import discover_files, write_discovery
-    from .markermap import load_marker_map
     from .pack import load_pack
 
     out = _output_dir(args.out)
     pack = load_pack(args.pack)
-    mm = load_marker_map(args.markers)
+    mm = _marker_map(args)
     if not 1 <= args.max_effects <= 6:
         raise PackmjError(f"--max-effects {args.max_effects}: expected 1-6")
     from .progress import Progress
@@ -296,7 +299,6 @@ def cmd_synth(args) -> int:
     from dataclasses import replace
 
     from .gait import WalkingGait
-    from .markermap import load_marker_map
     from .pack import load_pack
     from .synth import CoreTruth, SynthOptions, gait_source, steady_start, synthesize, write_synth
     from .trial import load_trial
@@ -322,7 +324,7 @@ def cmd_synth(args) -> int:
             raise PackmjError(f"{opt} {v!r}: expected one of {', '.join(AXES)}")
     lab_to_paper(args.lab_up, args.lab_forward)
     if args.trunk:
-        trial = load_trial(args.trunk, load_marker_map(args.markers), grf=args.grf)
+        trial = load_trial(args.trunk, _marker_map(args), grf=args.grf)
         trunk, events, what = trial.trunk, list(trial.events), f"trunk motion of {args.trunk}"
         start, x0 = steady_start(pack, trunk, events)
         if start is None:
@@ -435,7 +437,6 @@ def cmd_identify_rig(args) -> int:
 
 def cmd_identify_gait(args) -> int:
     from .identify import gait_series, identify_gait, report_text, write_fit
-    from .markermap import load_marker_map
     from .rig import read_rig_data
     from .trial import load_trial
 
@@ -444,7 +445,7 @@ def cmd_identify_gait(args) -> int:
     pack = _core_pack(args.pack, "packmj identify gait")
     if not pack.markers_m:
         raise PackmjError(f"{args.pack}: no [pack.markers]: gait identification needs the measured pack motion")
-    mm = load_marker_map(args.markers)
+    mm = _marker_map(args)
     rig = read_rig_data(args.with_rig) if args.with_rig else None
     from .replay import pair_grf
 
@@ -590,6 +591,7 @@ def build_parser() -> argparse.ArgumentParser:
     dc.add_argument("trials", nargs="+", metavar="TRIAL")
     dc.add_argument("--pack", required=True, metavar="PACK.toml")
     dc.add_argument("--markers", metavar="MAP.toml", help="marker map (default: fallback labels, lab axes detected)")
+    dc.add_argument("--subject", metavar="NAME", help="the subject prefix (NAME:LABEL) of a file with several")
     dc.add_argument("--out", required=True, metavar="DIR")
     dc.add_argument("--grf", action="append", metavar="GRF.mot", help="OpenSim GRF .mot for a TRC trial (repeat)")
     dc.add_argument("--max-effects", type=int, default=3, help="most effects added, one per round (default 3)")
@@ -605,6 +607,7 @@ def build_parser() -> argparse.ArgumentParser:
     y.add_argument("--out", required=True, metavar="DIR")
     y.add_argument("--trunk", metavar="TRIAL", help="real trial (C3D/TRC) whose trunk motion drives the pack")
     y.add_argument("--markers", metavar="MAP.toml", help="marker map of the --trunk trial")
+    y.add_argument("--subject", metavar="NAME", help="the subject prefix (NAME:LABEL) of a file with several")
     y.add_argument("--grf", metavar="GRF.mot", help="GRF .mot of the --trunk trial (events)")
     y.add_argument("--cycles", type=int, default=10, help="strides of generated walking (no --trunk)")
     y.add_argument("--speed", type=float, default=1.6, help="generated walking speed, m/s")
@@ -658,6 +661,7 @@ def build_parser() -> argparse.ArgumentParser:
     ig.add_argument("trials", nargs="+", metavar="TRIAL")
     ig.add_argument("--pack", required=True, metavar="PACK.toml")
     ig.add_argument("--markers", metavar="MAP.toml")
+    ig.add_argument("--subject", metavar="NAME", help="the subject prefix (NAME:LABEL) of a file with several")
     ig.add_argument("--out", required=True, metavar="PARAMS.toml")
     ig.add_argument("--with-rig", metavar="RIGDATA", help="fit jointly with this rig data")
     ig.add_argument("--grf", action="append", metavar="GRF.mot", help="GRF .mot of a TRC trial (repeat, in order)")

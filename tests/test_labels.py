@@ -178,7 +178,7 @@ def test_walking_evidence_tells_walking_from_standing_and_swaying():
     assert not walking_evidence(t, tremor).walking
 
 
-def test_subject_prefixed_virtual_lab_trial_replays_as_the_plain_one(tmp_path):
+def test_subject_prefixed_virtual_lab_trial_replays_as_the_plain_one(tmp_path, capsys):
     """A Vicon-style export (every label 'Subj:LABEL', trunk and pack markers alike) loads as the plain file:
     the same trunk motion, the same measured pack markers, no map."""
     from dataclasses import replace
@@ -202,3 +202,16 @@ def test_subject_prefixed_virtual_lab_trial_replays_as_the_plain_one(tmp_path):
     np.testing.assert_array_equal(b.trunk.samples.pos_m, a.trunk.samples.pos_m)
     np.testing.assert_array_equal(b.pack_markers_m(), a.pack_markers_m())
     assert any("pack markers matched by name" in w for w in b.warnings)
+    # two subjects in one file: replay asks for one, then replays it (the second subject's markers offset 1 m)
+    two = tmp_path / "two.c3d"
+    shifted = raw.xyz_m + np.array([0.0, 1.0, 0.0])
+    write_c3d(two, replace(raw, labels=tuple(f"A:{x}" for x in raw.labels) + tuple(f"B:{x}" for x in raw.labels),
+                           xyz_m=np.concatenate([raw.xyz_m, shifted], axis=1)))
+    out = tmp_path / "out"
+    args = ["replay", str(two), "--pack", str(lab / "pack.toml"), "--out", str(out), "--quiet"]
+    capsys.readouterr()
+    assert main(args) == 2 and not out.exists()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "several subjects' markers (A, B); choose one with --subject NAME" in err[0]
+    assert main(args + ["--subject", "B"]) == 0
+    assert main(["inspect", str(two), "--subject", "A"]) == 0
