@@ -212,7 +212,7 @@ def test_30_minute_synth_reads_back_exactly_and_replays(tmp_path):
     from packmj.pack import load_pack
     from packmj.synth import CoreTruth, SynthOptions, gait_source, synthesize, write_synth
 
-    cycles = 1790  # ~1.005 s strides at 1.6 m/s
+    cycles = 1800  # 1.0 s strides at 1.6 m/s: 30 min, ~180,000 frames at 100 Hz
     trunk, events, start = gait_source(replace(WalkingGait(), speed_mps=1.6), cycles)
     st = synthesize(trunk, events, CoreTruth(load_pack(PACK)), SynthOptions(rate_hz=100.0), name="trial",
                     record_from_s=start)
