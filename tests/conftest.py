@@ -46,8 +46,9 @@ def pytest_configure(config):
 
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_makereport(item, call):
-    """A test skipped for want of real data (tests/datafiles.py) must be marked ``shared``: CI runs the unmarked
-    tests without ../shared and only the marked ones with it, so an unmarked one would silently never run."""
+    """A test skipped for want of real data (tests/datafiles.py) must be marked ``shared``: an unmarked test is
+    one a fresh clone (no ../shared beside it) is meant to run, so its skip is a failure (``-m 'not shared'``
+    selects what a fresh clone runs; ``-m shared`` what only ../shared makes possible)."""
     rep = (yield).get_result()
     if rep.skipped and item.get_closest_marker("shared") is None and isinstance(rep.longrepr, tuple):
         from datafiles import SKIP_PREFIX

@@ -212,6 +212,7 @@ def test_discover_bad_input(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.shared
 def test_seed_scenario_stiff_rig_tissue_is_discovered(tmp_path):
     """The paper's scenario (scripts/example_seed_discovery.py): suspension from a stiff rig, soft tissue in vivo
     on the real treadmill trunk motion. Replay shows the extra high harmonic in simulated F_py (k = 4-8 band
@@ -219,9 +220,11 @@ def test_seed_scenario_stiff_rig_tissue_is_discovered(tmp_path):
     band is within 10 % of the measured."""
     import importlib.util
 
+    data = w1("subject01_walk1_15s.trc").parent  # the script reads the treadmill trial from ../shared
     spec = importlib.util.spec_from_file_location("example_seed_discovery", ROOT / "scripts" / "example_seed_discovery.py")
     ex = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(ex)
+    ex.W1 = data
     r = ex.run(tmp_path, progress=None)
     assert r["effect"] == "tissue_compliance", r["evidence"]
     assert r["params"]["tissue_compliance.k_N_per_m"] == pytest.approx(ex.TISSUE["k_N_per_m"], rel=0.15)
