@@ -10,6 +10,10 @@ from . import __version__
 from .errors import PackmjError
 
 
+#: Longest generated walk for synth, strides (~1 h; a 30-minute treadmill trial is ~1800).
+MAX_SYNTH_CYCLES = 4000
+
+
 def _output_path(path: str) -> Path:
     p = Path(path)
     if not p.parent.exists():
@@ -333,8 +337,8 @@ def cmd_synth(args) -> int:
         else:
             what += f" from its first left heel strike at {start:.2f} s (truth in steady state)"
     else:
-        if not 1 <= args.cycles <= 1000:
-            raise PackmjError(f"--cycles {args.cycles}: expected 1-1000 cycles")
+        if not 1 <= args.cycles <= MAX_SYNTH_CYCLES:
+            raise PackmjError(f"--cycles {args.cycles}: expected 1-{MAX_SYNTH_CYCLES} cycles (about an hour of walking)")
         trunk, events, start = gait_source(replace(WalkingGait(), speed_mps=args.speed), args.cycles)
         x0 = None
         what = f"generated walking, {args.cycles} strides at {args.speed} m/s (after a warm-up)"

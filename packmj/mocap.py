@@ -34,7 +34,8 @@ Duplicate labels
 Frame counts
     C3D: ezc3d takes the frame count from POINT:FRAMES and reads only the frames present in the file (a file cut
     short gives fewer). The frames read are used; if the raw header frame range (or POINT:FRAMES) disagrees with
-    them a warning gives the numbers. TRC: the data rows are used; if NumFrames disagrees a warning gives both
+    them a warning gives the numbers. Past 65535 frames (the 16-bit header fields) and 255 events (one-byte
+    parameter dimensions) the writer and reader follow docs/c3d-long-trials.md. TRC: the data rows are used; if NumFrames disagrees a warning gives both
     numbers. The TRC Time column must agree with DataRate (each row within 0.3 frame — or 0.6 ms, for times rounded
     to 3 decimals — of Time[0] + i/DataRate) and Frame# must count up by one, else the file is refused.
 Units

@@ -174,8 +174,8 @@ def load_trial(path: str | Path, mm: MarkerMap, *, pack: Pack | None = None, grf
     if mm.up != "auto":  # a map's axis is checked against the markers where they can tell
         seen, dominance = detect_up(top, bottom) if bottom is not None else (mm.up, 0.0)
         if dominance >= UP_DOMINANCE and seen != mm.up:
-            raise PackmjError(f"{path}: the marker map says [lab] up = {mm.up!r} but the trunk sits above the feet "
-                              f"along {seen}; fix [lab] up")
+            raise PackmjError(f"{path}: the marker map says [lab] up = {mm.up!r} but the trunk sits above the "
+                              f"{bottom_what} along {seen}; fix [lab] up")
     _found(findings, lab_up=up, lab_forward=fwd, lab_how=how)
     R = lab_to_paper(up, fwd)
     walk = walking_evidence(t, np.mean(list(lm_lab.values()), axis=0) @ R.T)
@@ -204,8 +204,7 @@ def load_trial(path: str | Path, mm: MarkerMap, *, pack: Pack | None = None, grf
     trunk = body_motion(t, cen, R_trunk, np.asarray(mm.com_offset_m) - cen_local, source=f"{path} trunk")
     pack_labels: tuple[str, ...] = ()
     if pack_files:
-        i0 = win.first_frame - raw.first_frame
-        pk = _pack_tracks(raw, pack, pack_files, slice(i0, i0 + len(t)), mm, R, warnings)
+        pk = _pack_tracks(raw, pack, pack_files, rows, mm, R, warnings)
         pack_labels = tuple(pk)
         markers.update(pk)
 
