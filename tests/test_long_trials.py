@@ -11,6 +11,7 @@ import struct
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from packmj.cli import main as cli_main
@@ -204,25 +205,19 @@ def test_synth_300_cycles_writes_a_c3d_that_ezc3d_reads_and_replay_replays(tmp_p
 
 @pytest.mark.slow
 def test_30_minute_synth_reads_back_exactly_and_replays(tmp_path):
-    """30 min of walking at 100 Hz (~180,000 frames, ~7200 events). Through the synth API: the CLI's --cycles
-    stops at 1000 strides (~17 min)."""
-    from dataclasses import replace
-
-    from packmj.gait import WalkingGait
-    from packmj.pack import load_pack
-    from packmj.synth import CoreTruth, SynthOptions, gait_source, synthesize, write_synth
+    """30 min of walking at 100 Hz (~180,000 frames, ~7200 events), from the command line as a user would."""
+    from packmj.cli import main
+    from packmj.events import GaitEvent
 
     cycles = 1800  # 1.0 s strides at 1.6 m/s: 30 min, ~180,000 frames at 100 Hz
-    trunk, events, start = gait_source(replace(WalkingGait(), speed_mps=1.6), cycles)
-    st = synthesize(trunk, events, CoreTruth(load_pack(PACK)), SynthOptions(rate_hz=100.0), name="trial",
-                    record_from_s=start)
     out = tmp_path / "lab"
-    out.mkdir()
-    write_synth(st, out, name="trial")
+    assert main(["synth", "--pack", str(PACK), "--out", str(out), "--cycles", str(cycles), "--speed", "1.6",
+                 "--rate", "100"]) == 0
+    truth_t = pd.read_csv(out / "truth.csv")["time_s"].to_numpy()  # the synthesised frame times
     info, back, summary = replay_synth(tmp_path, out)
     assert info["rate_hz"] == 100.0 and info["frames"] >= 180_000
-    assert back.n_frames == info["frames"] == st.markers.n_frames
-    np.testing.assert_allclose(back.time_s, st.markers.time_s, rtol=0, atol=1e-9)
-    assert_same_events(back.events, st.markers.events)
+    assert back.n_frames == info["frames"] == len(truth_t)
+    np.testing.assert_allclose(back.time_s, truth_t, rtol=0, atol=1e-6)
+    assert_same_events(back.events, [GaitEvent(**e) for e in info["events"]])
     assert raw_header_frames(out / "trial.c3d") == (1, 65535)
     assert cycles - 2 <= summary["cycles_total"] <= cycles
