@@ -127,7 +127,10 @@ def _marker_map(args):
     from .markermap import load_marker_map
 
     mm = load_marker_map(args.markers)
-    return replace(mm, subject=args.subject) if getattr(args, "subject", None) else mm
+    subject = getattr(args, "subject", None)
+    if subject is not None and not subject.strip():
+        raise PackmjError(f"--subject {subject!r}: expected a subject name (the NAME of NAME:LABEL)")
+    return replace(mm, subject=subject) if subject else mm
 
 
 def _replay_inputs(args):
@@ -253,18 +256,19 @@ def cmd_inspect(args) -> int:
     from dataclasses import replace
 
     from .inspection import inspect_trial, inspection_text, marker_map_toml
+    from .pack import load_pack
     from .response import check_not_inputs, write_atomic
 
     out = _output_path(args.write_map) if args.write_map else None
     if out is not None:
-        check_not_inputs([out], [args.trial, args.markers, args.grf])
+        check_not_inputs([out], [args.trial, args.markers, args.grf, args.pack])
     mm = _marker_map(args)
     if args.cycle_side:
         mm = replace(mm, cycle_side=args.cycle_side)
-    ins = inspect_trial(args.trial, mm, grf=args.grf)
-    text = marker_map_toml(ins) if out is not None else None
+    ins = inspect_trial(args.trial, mm, grf=args.grf, pack=load_pack(args.pack) if args.pack else None)
     print(inspection_text(ins))
     if out is not None:
+        text = marker_map_toml(ins)
         write_atomic(out, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
         print(f"wrote {out} (a complete marker map: edit it and pass it with --markers)")
     return 0
@@ -555,6 +559,7 @@ def build_parser() -> argparse.ArgumentParser:
     ip.add_argument("trial", metavar="TRIAL")
     ip.add_argument("--markers", metavar="MAP.toml", help="marker map (default: labels matched, lab axes detected)")
     ip.add_argument("--grf", metavar="GRF.mot", help="OpenSim GRF .mot of a TRC trial")
+    ip.add_argument("--pack", metavar="PACK.toml", help="also check the pack file's [pack.markers] in the trial")
     ip.add_argument("--subject", metavar="NAME", help="the subject prefix (NAME:LABEL) of a file with several")
     ip.add_argument("--cycle-side", choices=("left", "right"), help="gait cycle side (default left, or the map's)")
     ip.add_argument("--write-map", metavar="MAP.toml", help="also write a complete marker map of what was found")

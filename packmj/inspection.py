@@ -15,7 +15,9 @@ from pathlib import Path
 
 from .errors import PackmjError
 from .events import describe_events
+from .labels import subjects
 from .markermap import SET_ROLES, MarkerMap, ResolvedMap
+from .pack import Pack
 from .replay import trial_cycles
 from .trial import Trial, load_trial
 
@@ -28,6 +30,7 @@ class Inspection:
     mm: MarkerMap
     findings: dict = field(default_factory=dict)
     trial: Trial | None = None
+    pack: Pack | None = None
     refusal: str | None = None
     cycles: list = field(default_factory=list)
     rejected: list = field(default_factory=list)
@@ -37,16 +40,19 @@ class Inspection:
         return self.trial is not None and self.refusal is None
 
 
-def inspect_trial(path: str | Path, mm: MarkerMap, *, grf: str | Path | None = None) -> Inspection:
-    """Load a trial as replay does and say what was found. A file that cannot be read at all raises
-    PackmjError; a trial replay would refuse (no walking, no trunk landmarks, ...) is returned with ``refusal``."""
+def inspect_trial(path: str | Path, mm: MarkerMap, *, grf: str | Path | None = None,
+                  pack: Pack | None = None) -> Inspection:
+    """Load a trial as replay does (with ``pack``: its [pack.markers] too) and say what was found. A file that
+    cannot be read at all, or a subject it does not hold, raises PackmjError; a trial replay would refuse (no
+    walking, no trunk landmarks, ...) is returned with ``refusal``."""
     path = Path(path)
-    ins = Inspection(path=path, mm=mm)
+    ins = Inspection(path=path, mm=mm, pack=pack)
     try:
-        ins.trial = load_trial(path, mm, grf=grf, findings=ins.findings)
+        ins.trial = load_trial(path, mm, grf=grf, pack=pack, findings=ins.findings)
     except PackmjError as e:
-        if "raw" not in ins.findings:  # not a readable trial: bad input
-            raise
+        raw = ins.findings.get("raw")
+        if raw is None or (mm.subject is not None and mm.subject not in subjects(raw.labels)):
+            raise  # not a readable trial, or a wrong --subject: bad input
         ins.refusal = str(e)
         return ins
     ins.cycles, ins.rejected = trial_cycles(ins.trial, mm.cycle_side)
@@ -90,6 +96,12 @@ def inspection_text(ins: Inspection) -> str:
                      f"{w.duration_s:.1f} s ({w.travel_m / w.duration_s:.2f} m/s), vertical RMS "
                      f"{1e3 * w.vertical_rms_m:.1f} mm, {step}")
     tr = ins.trial
+    if tr is not None and ins.pack is not None:
+        lines.append(f"  pack:       {len(tr.pack_labels)} of the pack file's {len(ins.pack.marker_labels)} markers: "
+                     + ("compare mode (simulated against measured)" if tr.has_pack_markers else
+                        "simulate-only (no pack markers in the trial)"))
+    elif tr is not None:
+        lines.append("  pack:       not checked (give --pack PACK.toml to check its [pack.markers] in the trial)")
     if tr is not None:
         lines.append(f"  events:     {tr.event_source}")
         lines += [f"              {x}" for x in describe_events(tr.events).splitlines()]
@@ -119,8 +131,8 @@ def marker_map_toml(ins: Inspection) -> str:
     f, mm = ins.findings, ins.mm
     rm: ResolvedMap | None = f.get("matched")
     if rm is None or "lab_up" not in f:
-        raise PackmjError(f"{ins.path}: --write-map: {ins.refusal}; no map can be written before the trunk "
-                          "landmarks and lab axes are found")
+        raise PackmjError(f"--write-map: no map written: the trunk landmarks and lab axes were not found "
+                          f"({ins.refusal})")
     raw = f["raw"]
     out = [f"# packmj marker map for {ins.path.name}, written by packmj inspect. Every key is optional: delete a",
            "# key to have it detected again. Labels are the file's own spelling.", "", "[lab]",

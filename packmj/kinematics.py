@@ -2,9 +2,10 @@
 
 Paper frame: x = direction of progression, y = up, z = right (x cross y). The lab's up axis and walking
 direction are axis-aligned (a lab axis and a sign each); given in the marker map or detected:
-- up: the lab axis along which the trunk landmarks sit highest above the feet (heels, else pelvis);
+- up: the lab axis along which the trunk landmarks sit highest above the feet (heels, else pelvis, else the
+  thorax's own long axis y_t);
 - forward: overground (trunk travels > 0.3 m/s), the direction of travel; on a treadmill, the direction the
-  feet point (heel -> toe), else the sternum's side of the thorax (C7 -> IJ, sacrum -> sternum).
+  feet point (heel -> toe), else the thorax's anterior axis x_t.
 
 Filtering: a 4th-order zero-lag Butterworth low-pass as in the paper: a 2nd-order Butterworth run forward
 and backward (scipy.signal.sosfiltfilt), its design cut-off raised by Winter's correction
@@ -139,8 +140,12 @@ def detect_lab_axes(*, time_s: np.ndarray, top_m: np.ndarray, bottom_m: np.ndarr
     return up, forward, "; ".join(how) if how else "from the marker map"
 
 
-#: Walking step period range, s (step frequency 1.2-3.3 Hz: slow walking to running cadence).
-STEP_PERIOD_S = (0.3, 0.85)
+#: Walking step period range, s (step frequency 0.83-3.3 Hz: hemiparetic gait at ~50 steps/min to running).
+STEP_PERIOD_S = (0.3, 1.2)
+#: Walking overground: the trunk travels at least this far, m, and at least this fast, m/s (slow pathological
+#: gait is 0.1-0.4 m/s; a standing subject shifting their feet travels a few cm).
+WALKING_TRAVEL_M = 0.3
+WALKING_SPEED_MPS = 0.1
 #: Stride-periodic vertical motion: autocorrelation of the vertical trunk motion at one step at least this...
 STEP_AUTOCORRELATION = 0.5
 #: ... and an RMS of the vertical trunk motion (0.5-6 Hz) at least this, m (walking: 10-20 mm).
@@ -159,7 +164,7 @@ class WalkingEvidence:
 
     @property
     def overground(self) -> bool:
-        return self.travel_m / self.duration_s > OVERGROUND_SPEED_MPS
+        return self.travel_m >= WALKING_TRAVEL_M and self.travel_m / self.duration_s >= WALKING_SPEED_MPS
 
     @property
     def periodic(self) -> bool:
@@ -174,8 +179,8 @@ class WalkingEvidence:
         r = "n/a" if not np.isfinite(self.step_autocorrelation) else f"{self.step_autocorrelation:.2f}"
         return (f"no walking: trunk travel {self.travel_m:.2f} m in {self.duration_s:.1f} s and no stride-periodic "
                 f"vertical motion (vertical RMS {1e3 * self.vertical_rms_m:.1f} mm, step autocorrelation {r}; "
-                f"walking needs > {OVERGROUND_SPEED_MPS:g} m/s travel, or >= {1e3 * STEP_VERTICAL_RMS_M:g} mm and "
-                f">= {STEP_AUTOCORRELATION:g} at a lag of {STEP_PERIOD_S[0]:g}-{STEP_PERIOD_S[1]:g} s)")
+                f"walking needs {WALKING_TRAVEL_M:g} m of travel at >= {WALKING_SPEED_MPS:g} m/s, or "
+                f">= {1e3 * STEP_VERTICAL_RMS_M:g} mm and >= {STEP_AUTOCORRELATION:g} at a lag of {STEP_PERIOD_S[0]:g}-{STEP_PERIOD_S[1]:g} s)")
 
 
 def walking_evidence(time_s: np.ndarray, trunk_m: np.ndarray) -> WalkingEvidence:

@@ -14,12 +14,13 @@ Protocols covered (label spellings as published; the side may be a prefix or a s
 
 - Vicon Plug-in-Gait: C7, T10, CLAV, STRN, RBAK, LSHO/RSHO, SACR, LASI/RASI, LPSI/RPSI, LHEE/RHEE, LTOE/RTOE;
 - ISB / IOR / CAST (Cappozzo et al. 1995, Leardini et al. 2007): CV7, TV2, TV8, TV10, IJ, SJN/SNJ, PX, SXS,
-  IAS/IPS (LIAS, RIPS), CA (calcaneus), FM1/FM2/FM5 (metatarsal heads);
+  AA (acromial angle), IAS/IPS (LIAS, RIPS), CA/FCC (calcaneus), FM1/FM2/FM5 (metatarsal heads);
+- suffix sides (``HEEL_r``, ``TOE_l``, ``ACR_r``, ``ASISr``) for the stems that cannot read as a word;
 - Davis / BTS (Davis et al. 1991): ``c7``, ``r should``/``l should``, ``sacrum``, ``r asis``, ``r heel``,
   ``r met``;
-- Helen Hayes: SACR/SACRUM, RASI, RHEE, RTOE;
+- Helen Hayes: SACR/SACRUM, RASI, RHEE, RTOE (a lower-body set: its files need trunk markers besides);
 - Qualisys PAF gait/running and sports sets: CV7, TV2, TV10, SJN, SXS, L_SAE/R_SAE (acromion), L_IAS/R_IAS,
-  L_IPS/R_IPS, SACR, L_HEE/R_HEE, L_FM1/L_FM2/L_FM5;
+  L_IPS/R_IPS, SACR, L_HEE/R_HEE, L_HeelBack, L_FCC, L_FM1/L_FM2/L_FM5;
 - Vicon upper body / shoulder protocols: STER (jugular notch), XIPH (xiphoid), T1 (for C7), T10,
   ASISr/ASISl, PSISr/PSISl (side as a suffix);
 - OpenSim gait models (Gait2354/2392): Sternum, R.Acromium/L.Acromium, V.Sacral, R.ASIS/L.ASIS, R.Heel,
@@ -63,20 +64,35 @@ SYNONYMS: dict[str, tuple[str, ...]] = {
     "T8": ("T8", "TV8", "TV7", "T7", "T10", "TV10"),
     "IJ": ("IJ", "SJN", "SNJ", "CLAV", "STER", "IncisuraJugularis", "JugularNotch"),
     "PX": ("PX", "SXS", "XIPH", "XP", "STRN", "ProcessusXiphoideus", "Xiphoid"),
-    "sternum": ("IJ", "SJN", "SNJ", "CLAV", "STER", "Sternum", "STRN", "SXS", "XIPH", "Chest"),
-    "right_acromion": _sided("right", "AC", "ACR", "ACRO", "SAE", "Acromium", "Acromion") + _sided("right", "ACRO", suffix=True) +
+    # sternum: a marker at the top of the sternum (the shoulders set's IJ); xiphoid names (STRN, SXS, XIPH) are not
+    "sternum": ("IJ", "SJN", "SNJ", "CLAV", "STER", "Sternum", "Chest"),
+    "right_acromion": _sided("right", "AC", "ACR", "ACRO", "AA", "SAE", "Acromium", "Acromion") +
+                      _sided("right", "ACR", "ACRO", "Acromion", suffix=True) +
                       _sided("right", "SHO", "SHOULD", "Shoulder"),
-    "left_acromion": _sided("left", "AC", "ACR", "ACRO", "SAE", "Acromium", "Acromion") + _sided("left", "ACRO", suffix=True) +
+    "left_acromion": _sided("left", "AC", "ACR", "ACRO", "AA", "SAE", "Acromium", "Acromion") +
+                     _sided("left", "ACR", "ACRO", "Acromion", suffix=True) +
                      _sided("left", "SHO", "SHOULD", "Shoulder"),
     "sacrum": ("SACR", "SACRUM", "VSAC", "V.Sacral", "Sacral", "S2"),
-    "left_heel": _sided("left", "HEE", "Heel", "CAL", "CA", "HEEL"),
-    "right_heel": _sided("right", "HEE", "Heel", "CAL", "CA", "HEEL"),
-    "left_toe": _sided("left", "TOE", "Toe.Tip", "MT2", "FM2", "MT1", "FM1", "MET", "MH1", "MT5", "FM5", "MH5"),
-    "right_toe": _sided("right", "TOE", "Toe.Tip", "MT2", "FM2", "MT1", "FM1", "MET", "MH1", "MT5", "FM5", "MH5"),
+    "left_heel": _sided("left", "HEE", "Heel", "CAL", "CA", "FCC", "HEEL", "HeelBack") +
+                 _sided("left", "HEEL", "CAL", "FCC", suffix=True),
+    "right_heel": _sided("right", "HEE", "Heel", "CAL", "CA", "FCC", "HEEL", "HeelBack") +
+                 _sided("right", "HEEL", "CAL", "FCC", suffix=True),
+    "left_toe": _sided("left", "TOE", "Toe.Tip", "MT2", "FM2", "MT1", "FM1", "MET", "MH1", "MT5", "FM5", "MH5") +
+                _sided("left", "TOE", "MT2", "FM2", "MT1", "FM1", "MT5", "FM5", suffix=True),
+    "right_toe": _sided("right", "TOE", "Toe.Tip", "MT2", "FM2", "MT1", "FM1", "MET", "MH1", "MT5", "FM5", "MH5") +
+                _sided("right", "TOE", "MT2", "FM2", "MT1", "FM1", "MT5", "FM5", suffix=True),
     "left_asis": _sided("left", "ASI", "ASIS", "IAS") + _sided("left", "ASIS", suffix=True),
     "right_asis": _sided("right", "ASI", "ASIS", "IAS") + _sided("right", "ASIS", suffix=True),
     "left_psis": _sided("left", "PSI", "PSIS", "IPS") + _sided("left", "PSIS", suffix=True),
     "right_psis": _sided("right", "PSI", "PSIS", "IPS") + _sided("right", "PSIS", suffix=True),
+}
+
+#: Synonyms that are another landmark standing in for the role, and what that means (said in the note).
+SUBSTITUTES: dict[tuple[str, str], str] = {
+    ("C7", "t1"): "T1 for C7: one vertebra lower", ("C7", "tv1"): "T1 for C7: one vertebra lower",
+    ("T8", "t10"): "T10 for T8: two vertebrae lower, the Plug-in-Gait thorax",
+    ("T8", "tv10"): "T10 for T8: two vertebrae lower, the Plug-in-Gait thorax",
+    ("T8", "t7"): "T7 for T8: one vertebra higher", ("T8", "tv7"): "T7 for T8: one vertebra higher",
 }
 
 #: Pelvis marker groups for the kinematic (Zeni) events and the lab's up axis, first complete group wins;
@@ -102,6 +118,7 @@ class LabelIndex:
     subject: str | None
     by_key: dict
     where: str = ""
+    prefer: str | None = None  # of two labels with one key, the one with this prefix
 
     def find(self, name: str, *, exact_first: bool = True) -> str | None:
         """The trial's label for ``name``: its exact spelling (if ``exact_first``; a map's label), else the one
@@ -109,6 +126,8 @@ class LabelIndex:
         if exact_first and name in self.labels:
             return name
         got = self.by_key.get(normalise(name), ())
+        if len(got) > 1 and self.prefer is not None:
+            got = tuple(x for x in got if subject_of(x) == self.prefer) or got
         if len(got) > 1:
             raise PackmjError(f"{self.where}: marker {name!r} matches {len(got)} labels of the trial "
                               f"({', '.join(map(repr, got))}); name the one to use in a marker map")
@@ -136,16 +155,19 @@ def _landmark_keys() -> set[str]:
                                       "sacrum") for s in SYNONYMS[role]}
 
 
-def label_index(labels, subject: str | None = None, *, where: str = "") -> LabelIndex:
+def label_index(labels, subject: str | None = None, *, where: str = "", every_subject: bool = False) -> LabelIndex:
     """Index a trial's labels; choose the subject whose prefixed labels hold trunk landmarks.
 
     ``subject`` given: that prefix's labels (and unprefixed ones); refused if the file has no such prefix.
     Not given: a file whose trunk landmarks carry two or more prefixes (several subjects) is refused, listing
-    them; otherwise every label is used.
+    them; otherwise every label is used. ``every_subject``: every label is used whatever ``subject`` says (a pack
+    labelled as a subject of its own, ``Pack:PK1``), ``subject``'s labels winning a tie.
     """
     labels = tuple(labels)
     subs = subjects(labels)
-    if subject is not None:
+    if every_subject:
+        use = labels
+    elif subject is not None:
         if subject not in subs:
             raise PackmjError(f"{where}: --subject {subject!r} is not in the file (subjects: "
                               f"{', '.join(subs) if subs else 'none, the labels have no Name: prefix'})")
@@ -160,4 +182,5 @@ def label_index(labels, subject: str | None = None, *, where: str = "") -> Label
     by_key: dict[str, tuple[str, ...]] = {}
     for x in use:
         by_key[normalise(x)] = by_key.get(normalise(x), ()) + (x,)
-    return LabelIndex(labels=use, subject=subject, by_key=by_key, where=where)
+    return LabelIndex(labels=use, subject=None if every_subject else subject, by_key=by_key, where=where,
+                      prefer=subject if every_subject else None)

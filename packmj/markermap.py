@@ -25,7 +25,12 @@ that lower midpoint, pointing right; x_t = y_t x z_t (forward). Landmark sets, t
   sacrum) it leans forward of the Plug-in-Gait thorax's y axis by 2.1 +- 0.4, 2.7 +- 0.5 and 3.0 +- 0.6 deg
   (one subject; tests/test_labels.py), and the sternum's PX -> IJ axis leans back by 15 deg. The acromion
   line follows shoulder protraction (a few degrees of thorax yaw in arm swing). IJ, the origin the
-  CoM offset is given from, is estimated as C7 + ``C7_TO_IJ_M`` in trunk axes.
+  CoM offset is given from, is estimated as C7 + ``C7_TO_IJ_M`` in trunk axes: 0.04 m below C7 as in the CoM
+  default's derivation (below), so that the default CoM lands at de Leva's 0.27 m below C7; on the opensim-core
+  subject CLAV - C7 is (0.14, -0.053..-0.059, 0) m in these axes, so IJ itself sits ~1.5 cm lower.
+
+The trunk CoM is placed from the set's thorax landmarks (``THORAX_ROLES``: not the sacrum, which moves with the
+pelvis; the acromions follow the shoulder girdle, a few mm in walking).
 
 Trunk CoM: ``com_offset_m`` from IJ in trunk axes. Default (-0.07, -0.23, 0.0) m from de Leva (1996,
 J. Biomech. 29:1223) for males: the trunk CoM lies 44.86 % of the C7-to-mid-hip length (603.3 mm) below
@@ -39,7 +44,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import PackmjError
-from .labels import PELVIS_GROUPS, SYNONYMS, label_index
+from .labels import PELVIS_GROUPS, SUBSTITUTES, SYNONYMS, label_index, normalise
 
 #: IJ from C7 in trunk axes, m (the ~0.14 m thorax depth at the top, IJ ~0.04 m below C7: as the CoM default),
 #: for the davis set, which has no sternum marker.
@@ -62,6 +67,9 @@ TRUNK_SETS = ("auto", "isb", "isb_no_t8", "shoulders", "davis")
 SET_ROLES = {"isb": ("C7", "T8", "IJ", "PX"), "isb_no_t8": ("C7", "IJ", "PX"),
              "shoulders": ("IJ", "right_acromion", "left_acromion", "sacrum"),
              "davis": ("C7", "right_acromion", "left_acromion", "sacrum")}
+#: The landmarks of each set that move with the thorax (the sacrum does not: the trunk CoM is placed from these).
+THORAX_ROLES = {"isb": SET_ROLES["isb"], "isb_no_t8": SET_ROLES["isb_no_t8"],
+                "shoulders": ("IJ", "right_acromion", "left_acromion"), "davis": ("C7", "right_acromion", "left_acromion")}
 
 _SECTIONS = {
     "lab": {"up", "forward", "units", "subject"},
@@ -97,7 +105,7 @@ class MarkerMap:
 class ResolvedMap:
     """A marker map resolved against one trial's labels: concrete labels for every role that is used."""
 
-    trunk_set: str                      # 'isb' | 'isb_no_t8' | 'shoulders'
+    trunk_set: str                      # 'isb' | 'isb_no_t8' | 'shoulders' | 'davis'
     trunk: dict                         # role -> label, the landmarks the trunk frame needs
     feet: dict                          # role -> label (heels, toes) where present
     pelvis: tuple[str, ...]             # () if none found
@@ -178,7 +186,7 @@ def marker_map_from_dict(doc: dict, source: str = "<marker map>") -> MarkerMap:
     if "cycle_side" in ev:
         kw["cycle_side"] = _str_choice(ev["cycle_side"], f"{source}: [events] cycle_side", ("left", "right"))
     if "cutoff_hz" in pr:
-        kw["cutoff_hz"] = _number(pr["cutoff_hz"], f"{source}: [processing] cutoff_hz", 0.0, 1e4)
+        kw["cutoff_hz"] = _number(pr["cutoff_hz"], f"{source}: [processing] cutoff_hz", -1e-12, 1e4)
     if "orientation_cutoff_hz" in pr:
         kw["orientation_cutoff_hz"] = _number(pr["orientation_cutoff_hz"], f"{source}: [processing] orientation_cutoff_hz",
                                               -1e-12, 1e4)
@@ -226,10 +234,11 @@ def resolve(mm: MarkerMap, labels, where: str, explain=None) -> ResolvedMap:
             if required:
                 raise KeyError(role)
             return None
-        lab = found[0][1]
+        syn, lab = found[0]
         also = f" (also in the trial: {', '.join(repr(x) for _, x in found[1:])})" if len(found) > 1 else ""
         if lab != role or also:
-            notes.append(f"{role}: using marker {lab!r}{also}")
+            other = SUBSTITUTES.get((role, normalise(syn)))
+            notes.append(f"{role}: using marker {lab!r}" + (f" ({other})" if other else "") + also)
         return lab
 
     def try_set(name: str):

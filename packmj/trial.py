@@ -18,7 +18,7 @@ from .errors import PackmjError
 from .kinematics import (UP_DOMINANCE, body_motion, detect_lab_axes, detect_up, lab_to_paper, lowpass,
                          lowpass_rotation, thorax_frame, walking_evidence)
 from .labels import label_index
-from .markermap import C7_TO_IJ_M, MarkerMap, ResolvedMap, resolve
+from .markermap import C7_TO_IJ_M, THORAX_ROLES, MarkerMap, ResolvedMap, resolve
 from .mocap import MarkerTrial, fill_gaps, gap_runs, read_trial, usable_window
 from .pack import Pack
 from .trunk import TrunkMotion
@@ -61,7 +61,8 @@ def _pack_labels(raw: MarkerTrial, pack: Pack | None, subject: str | None, warni
     (packmj.labels: exact spelling, else case, subject prefix and separators ignored)."""
     if pack is None or not pack.markers_m:
         return {}
-    idx = label_index([x for x in raw.labels if raw.has(x)], subject, where=str(raw.path))
+    # every subject's labels: Nexus often labels the pack as a subject of its own (Pack:PK1)
+    idx = label_index([x for x in raw.labels if raw.has(x)], subject, where=str(raw.path), every_subject=True)
     found = {k: idx.find(k) for k in pack.marker_labels}
     present = {k: v for k, v in found.items() if v is not None}
     missing = [k for k, v in found.items() if v is None]
@@ -197,9 +198,9 @@ def load_trial(path: str | Path, mm: MarkerMap, *, pack: Pack | None = None, grf
     if tilt > 45.0:
         raise PackmjError(f"{path}: the trunk leans {tilt:.0f} deg from vertical on average: check [lab] up / "
                           "forward and the thorax labels in the marker map")
-    # The CoM is IJ + R offset; on a rigid thorax it is equally the landmarks' centroid + R (offset - centroid
-    # in trunk axes), which averages the landmarks' noise instead of taking IJ's alone.
-    cen = np.mean([lm[k] for k in rm.trunk], axis=0)  # the measured landmarks (not an estimated IJ)
+    # The CoM is IJ + R offset; on a rigid thorax it is equally the thorax landmarks' centroid + R (offset -
+    # centroid in trunk axes), which averages the landmarks' noise instead of taking IJ's alone.
+    cen = np.mean([lm[k] for k in THORAX_ROLES[rm.trunk_set]], axis=0)  # measured, on the thorax (not the sacrum)
     cen_local = np.mean(np.einsum("nji,nj->ni", R_trunk, cen - lm["IJ"]), axis=0)
     trunk = body_motion(t, cen, R_trunk, np.asarray(mm.com_offset_m) - cen_local, source=f"{path} trunk")
     pack_labels: tuple[str, ...] = ()
@@ -398,6 +399,9 @@ def _plates_and_kinematics(plate_events, plate_source: str, feet, R: np.ndarray,
             keep.append(k)
     shift = {kind: float(np.median(d)) for kind, d in pairs.items()}
     keep = [replace(k, time_s=k.time_s + shift.get(k.kind, 0.0)) for k in keep]
+    # a shifted event that now lies at a plate event of its foot and kind is that event too
+    keep = [k for k in keep if not any(p.side == k.side and p.kind == k.kind and abs(p.time_s - k.time_s) < SAME_EVENT_S
+                                       for p in plate_events)]
     said = ", ".join(f"{kind} by {1e3 * v:+.0f} ms ({len(pairs[kind])} matched)" for kind, v in shift.items())
     warnings.append(f"gait events: {len(plate_events)} from the force plates, {len(keep)} from foot kinematics (Zeni) "
                     f"where the plates saw no contact" + (f", shifted to the plates' timing: {said}" if said else

@@ -50,7 +50,7 @@ def test_vicon_subject_prefix_and_side_suffixes():
     assert rm.subject is None and rm.trunk_set == "isb"
     assert rm.trunk == {"C7": "Daphnee:T1", "IJ": "Daphnee:STER", "PX": "Daphnee:XIPH", "T8": "Daphnee:T10"}
     assert rm.pelvis == ("Daphnee:ASISl", "Daphnee:ASISr", "Daphnee:PSISl", "Daphnee:PSISr")
-    assert "C7: using marker 'Daphnee:T1'" in rm.notes  # every fallback is reported
+    assert "C7: using marker 'Daphnee:T1' (T1 for C7: one vertebra lower)" in rm.notes  # every fallback is said
 
 
 def test_several_subjects_ask_for_one():
@@ -71,6 +71,27 @@ def test_two_candidates_for_one_landmark_are_never_guessed():
         resolve(MarkerMap(), PIG_UPPER + ("c7",), "x.c3d")
     rm = resolve(MarkerMap(), PIG_UPPER + ("IJ",), "x.c3d")  # two synonyms: the better one, both named
     assert rm.trunk["IJ"] == "IJ" and "IJ: using marker 'IJ' (also in the trial: 'CLAV')" in rm.notes
+
+
+def test_a_xiphoid_marker_is_never_taken_for_the_top_of_the_sternum():
+    """Plug-in-Gait without CLAV: STRN (xiphoid) is not the shoulders set's IJ; C7, acromions, sacrum: davis."""
+    rm = resolve(MarkerMap(), "C7 STRN LSHO RSHO SACR LHEE RHEE".split(), "x.c3d")
+    assert rm.trunk_set == "davis" and "IJ" not in rm.trunk
+    assert resolve(MarkerMap(), "C7 SXS L_SAE R_SAE SACR".split(), "x").trunk_set == "davis"
+
+
+def test_other_protocols_feet_and_shoulders():
+    rm = resolve(MarkerMap(), "CV7 SJN SXS TV8 L_FCC R_FCC L_FM2 R_FM2 L_IAS R_IAS SACR".split(), "cast.c3d")
+    assert rm.feet == {"left_heel": "L_FCC", "right_heel": "R_FCC", "left_toe": "L_FM2", "right_toe": "R_FM2"}
+    rm = resolve(MarkerMap(), "C7 CLAV STRN T10 HEEL_l HEEL_r TOE_l TOE_r ASIS_l ASIS_r".split(), "sfx.c3d")
+    assert rm.feet == {"left_heel": "HEEL_l", "right_heel": "HEEL_r", "left_toe": "TOE_l", "right_toe": "TOE_r"}
+    assert rm.pelvis == ("ASIS_l", "ASIS_r")
+    rm = resolve(MarkerMap(), "IJ LAA RAA SACR".split(), "isb_shoulder.c3d")
+    assert rm.trunk_set == "shoulders" and rm.trunk["right_acromion"] == "RAA"
+
+
+def test_a_map_may_switch_the_filter_off():
+    assert marker_map_from_dict({"processing": {"cutoff_hz": 0}}).cutoff_hz == 0.0  # README: 0 = no filter
 
 
 def test_plug_in_gait_upper_body_and_pelvis_groups():
@@ -173,6 +194,12 @@ def test_walking_evidence_tells_walking_from_standing_and_swaying():
     # a large slow sway (bending to pick up a box every 3 s) is not stride-periodic
     sway = np.column_stack([0 * t, 1.3 + 0.1 * np.sin(2 * np.pi * t / 3.0), 0 * t]) + noise
     assert not walking_evidence(t, sway).walking
+    # slow pathological gait: 0.2 m/s overground, or on a treadmill 8 mm of bounce at 55 steps/min
+    slow = np.column_stack([0.2 * t, 1.3 + 0.011 * np.cos(2 * np.pi * (55 / 60) * t), 0 * t]) + noise
+    assert walking_evidence(t, slow).overground
+    slow[:, 0] = 0.0
+    ev = walking_evidence(t, slow)
+    assert ev.periodic and abs(ev.step_period_s - 60 / 55) < 0.03
     # a tiny periodic tremor below the amplitude floor is not walking either
     tremor = np.column_stack([0 * t, 1.3 + 0.5 * STEP_VERTICAL_RMS_M * np.cos(2 * np.pi * 2 * t), 0 * t])
     assert not walking_evidence(t, tremor).walking
@@ -215,3 +242,17 @@ def test_subject_prefixed_virtual_lab_trial_replays_as_the_plain_one(tmp_path, c
     assert len(err) == 1 and "several subjects' markers (A, B); choose one with --subject NAME" in err[0]
     assert main(args + ["--subject", "B"]) == 0
     assert main(["inspect", str(two), "--subject", "A"]) == 0
+    # Nexus labels a pack as a subject of its own: --subject picks the person, the pack is still found
+    pk = set(pack.marker_labels)
+    own = tuple(f"Pack:{x}" if x in pk else f"Alice:{x}" for x in raw.labels)
+    both = tmp_path / "pack_subject.c3d"
+    write_c3d(both, replace(raw, labels=own + tuple(f"Bob:{x}" for x in raw.labels if x not in pk),
+                            xyz_m=np.concatenate([raw.xyz_m, shifted[:, [x not in pk for x in raw.labels]]], axis=1)))
+    c = load_trial(both, MarkerMap(subject="Alice"), pack=pack)
+    assert c.pack_labels == a.pack_labels and c.resolved.trunk["IJ"] == "Alice:IJ"
+    np.testing.assert_array_equal(c.pack_markers_m(), a.pack_markers_m())
+    capsys.readouterr()
+    assert main(["inspect", str(both), "--subject", "Alice", "--pack", str(lab / "pack.toml")]) == 0
+    assert f"pack:       {len(pk)} of the pack file's {len(pk)} markers: compare mode" in capsys.readouterr().out
+    assert main(["inspect", str(both), "--subject", "Nobody"]) == 2  # a bad option, as for replay
+    assert "--subject 'Nobody' is not in the file (subjects: Alice, Pack, Bob)" in capsys.readouterr().err

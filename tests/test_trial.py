@@ -28,7 +28,7 @@ def test_default_map_resolves_fallbacks_and_sets():
     rm = resolve(MarkerMap(), labels, "x.c3d")
     assert rm.trunk_set == "isb" and rm.trunk == {"C7": "C7", "IJ": "CLAV", "PX": "STRN", "T8": "T10"}
     assert rm.pelvis == ("LASI", "RASI", "LPSI", "RPSI") and rm.feet["left_heel"] == "LCAL"
-    assert "T8: using marker 'T10'" in rm.notes
+    assert "T8: using marker 'T10' (T10 for T8: two vertebrae lower, the Plug-in-Gait thorax)" in rm.notes
     rm = resolve(MarkerMap(), (labels - {"T10"}), "x.c3d")
     assert rm.trunk_set == "isb_no_t8" and "T8" not in rm.trunk
     rm = resolve(MarkerMap(trunk_set="isb_no_t8"), labels, "x.c3d")  # forced, although T10 exists
