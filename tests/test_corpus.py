@@ -104,14 +104,11 @@ def test_not_walking_is_refused_in_one_line_with_its_up_axis(name, up, tmp_path,
     assert not out.exists()
 
 
-@pytest.mark.parametrize("rel", [
-    "opensim_core_walking_c3d/walking2.c3d",
-    pytest.param("ezc3d_testfiles/BTS.c3d", marks=pytest.mark.shared),
-    pytest.param("opensim_gait2354_subject01_walk1/subject01_walk1_15s.trc", marks=pytest.mark.shared),
-])
-def test_the_written_map_replays_exactly_as_no_map(rel, tmp_path, capsys):
-    trial = str(gait_file(rel))
-    grf = ["--grf", str(gait_file(GRF_15S))] if rel.endswith(".trc") else []
+@pytest.mark.parametrize("row", [pytest.param(r, id=Path(r["file"]).name, marks=_marks(r))
+                                 for r in ROWS if r["replay"] != "no walking"])
+def test_the_written_map_replays_exactly_as_no_map(row, tmp_path, capsys):
+    trial = str(gait_file(row["file"]))
+    grf = ["--grf", str(gait_file(GRF_15S))] if row["grf"] else []
     pack = str(ROOT / "models" / "default_pack.toml")
     mp = tmp_path / "map.toml"
     assert main(["inspect", trial, *grf, "--write-map", str(mp)]) == 0
