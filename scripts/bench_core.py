@@ -6,7 +6,8 @@
 - whole ``MujocoEngine.run`` including the per-sample read-out, and the analytic engine, for scale
 - cycles to steady state of the paper's method and of Newton shooting (default pack, default gait)
 
-Usage: python scripts/bench_core.py [--seconds 15]
+Usage: python scripts/bench_core.py [--seconds 15] [--quick]   (--quick: 2 s, one repeat: a smoke run, figures not
+representative)
 """
 
 import argparse
@@ -19,9 +20,12 @@ from packmj.engine import MujocoEngine, build_model
 from packmj.steady import steady_state_paper, steady_state_shooting
 
 
+REPEAT_SCALE = 1  # 0: every timing once (--quick)
+
+
 def best_of(fn, repeat=5):
     ts = []
-    for _ in range(repeat):
+    for _ in range(max(1, repeat * REPEAT_SCALE)):
         t = time.perf_counter()
         fn()
         ts.append(time.perf_counter() - t)
@@ -31,7 +35,11 @@ def best_of(fn, repeat=5):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=15.0, help="simulated walking time")
+    ap.add_argument("--quick", action="store_true", help="2 s of walking, one repeat (a smoke run)")
     args = ap.parse_args()
+    global REPEAT_SCALE
+    if args.quick:
+        args.seconds, REPEAT_SCALE = 2.0, 0
     pack = pm.default_pack()
     gait = pm.WalkingGait()
     n_cycles = max(1, int(round(args.seconds / gait.stride_period_s)))
@@ -48,14 +56,14 @@ def main():
 
     def drive():
         with eng._drive():
-            eng._integrate(0.0, 0.0)
+            eng._integrate([0.0, 0.0])
 
     t_drive = best_of(drive)
     py = MujocoEngine(pack, pm.walking_trunk_motion(gait, n_cycles=1), native_drive=False)
 
     def py_drive():
         with py._drive():
-            py._integrate(0.0, 0.0)
+            py._integrate([0.0, 0.0])
 
     t_py = best_of(py_drive, repeat=2) * nstep / py.nstep
     t_run = best_of(eng.run, repeat=3)

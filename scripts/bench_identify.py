@@ -3,7 +3,7 @@
 Prints the wall time of rig simulation (12 runs in one batch), harmonic-balance identification (with and
 without the extra-run recommendation), time-domain least squares (12 runs x 10 parameter sets per Jacobian in
 one batch), and the gait fit of two 8-stride virtual-lab trials, with the ratios to the target.
-Run: python scripts/bench_identify.py
+Run: python scripts/bench_identify.py [--quick]   (--quick: one repeat, 4-stride gait trials: a smoke run)
 """
 
 from __future__ import annotations
@@ -22,9 +22,12 @@ from packmj.trial import load_trial
 TARGET_S = 10.0
 
 
-def best_of(fn, n=3):
+REPEATS = 3
+
+
+def best_of(fn, n=None):
     best, out = None, None
-    for _ in range(n):
+    for _ in range(REPEATS if n is None else min(n, REPEATS)):
         t0 = time.perf_counter()
         out = fn()
         dt = time.perf_counter() - t0
@@ -33,6 +36,13 @@ def best_of(fn, n=3):
 
 
 def main():
+    import argparse
+
+    global REPEATS
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="one repeat, short gait trials (a smoke run)")
+    quick = ap.parse_args().quick
+    REPEATS, strides = (1, 4) if quick else (3, 8)
     pack = pm.default_pack()
     t_sim, clean = best_of(lambda: simulate_rig(pack))
     noisy = simulate_rig(pack, setup=RigSetup(noise=0.01, seed=1))
@@ -48,7 +58,7 @@ def main():
     with tempfile.TemporaryDirectory() as d:
         series = []
         for k, (v, f) in enumerate(((1.4, 1.9), (1.6, 2.0))):
-            trunk, ev, start = gait_source(pm.WalkingGait(speed_mps=v, step_frequency_hz=f), n_cycles=8)
+            trunk, ev, start = gait_source(pm.WalkingGait(speed_mps=v, step_frequency_hz=f), n_cycles=strides)
             st = synthesize(trunk, ev, CoreTruth(pack), SynthOptions(seed=k), record_from_s=start)
             (Path(d) / str(k)).mkdir()
             p = write_synth(st, Path(d) / str(k))
@@ -56,7 +66,7 @@ def main():
             series.append(gait_series(load_trial(p["c3d"], load_marker_map(p["markers"]), pack=pk), pk))
         base = pack.with_suspension(a=(3500.0, 5e3, 5e4), b=(80.0, 10.0, 1.0), c=(0.5, 0.01, 0.0005))
         t_g, _ = best_of(lambda: identify_gait(series, base), n=1)
-        print(f"gait fit, 2 trials x 8 strides (forward selection): {t_g:.2f} s")
+        print(f"gait fit, 2 trials x {strides} strides (forward selection): {t_g:.2f} s")
         t_j, _ = best_of(lambda: identify_gait(series, base, rig=noisy, select=False), n=1)
         print(f"joint rig + gait fit, all 9 free: {t_j:.2f} s")
 

@@ -2,7 +2,8 @@
 
 Target (issue 3): a 15 s trial replays in <= 5 s. Prints the wall time of each stage and the ratio to the target,
 then what the visual outputs (issue 6: rerun recording, figures, HTML report) add to it.
-Run: python scripts/bench_replay.py
+Run: python scripts/bench_replay.py [--quick]   (--quick: a 4-cycle virtual-lab trial, one repeat, the shared
+trial only if ../shared is there: a smoke run, figures not representative)
 """
 
 from __future__ import annotations
@@ -85,17 +86,27 @@ def bench_cli(repeats=3):
 
 
 def main():
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="a short virtual-lab trial, one repeat (a smoke run)")
+    quick = ap.parse_args().quick
+    repeats, cycles = (1, 4) if quick else (3, 15)
     pack = pm.default_pack()
-    bench("shared treadmill trial subject01_walk1_15s.trc (60 Hz)", W1 / "subject01_walk1_15s.trc", pack,
-          load_marker_map(ROOT / "examples" / "markers_opensim_gait2354.toml"),
-          grf=W1 / "subject01_walk1_grf_15s.mot")
+    if (W1 / "subject01_walk1_15s.trc").is_file():
+        bench("shared treadmill trial subject01_walk1_15s.trc (60 Hz)", W1 / "subject01_walk1_15s.trc", pack,
+              load_marker_map(ROOT / "examples" / "markers_opensim_gait2354.toml"),
+              grf=W1 / "subject01_walk1_grf_15s.mot", repeats=repeats)
+    else:
+        print(f"shared treadmill trial: not run ({W1} not found: ../shared is absent)")
     with tempfile.TemporaryDirectory() as d:
-        trunk, events, start = gait_source(n_cycles=15, gait=None)
+        trunk, events, start = gait_source(n_cycles=cycles, gait=None)
         st = synthesize(trunk, events, CoreTruth(pack), SynthOptions(rate_hz=100.0, gaps=4), record_from_s=start)
         p = write_synth(st, d)
-        bench("virtual-lab C3D, 15 cycles at 100 Hz, 12 markers with pack markers", p["c3d"], pm.load_pack(p["pack"]),
-              load_marker_map(p["markers"]))
-    bench_cli()
+        bench(f"virtual-lab C3D, {cycles} cycles at 100 Hz, 12 markers with pack markers", p["c3d"],
+              pm.load_pack(p["pack"]), load_marker_map(p["markers"]), repeats=repeats)
+    if (W1 / "subject01_walk1_15s.trc").is_file():
+        bench_cli(repeats=repeats)
 
 
 if __name__ == "__main__":
