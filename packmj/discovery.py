@@ -54,8 +54,6 @@ from .response import check_not_inputs, json_safe, write_all_atomic
 #: Channels compared (simulate-output names; z_lateral_m: pack CoM along z_t relative to d; phi_roll_rad: the
 #: pack's rotation about x_t relative to the trunk).
 CHANNELS = ("u_m", "z_lateral_m", "phi_roll_rad", "Fp_x_N", "Fp_y_N", "Fp_z_N")
-#: Answers besides effect names.
-ANSWERS = ("none", "recalibrate", "unexplained")
 FOLDS = 5
 #: Smallest fraction of the current systematic gap the winner must explain on held-out cycles.
 MIN_EXPLAINED = 0.5

@@ -110,11 +110,6 @@ class Effect:
     def __getitem__(self, key: str) -> float:
         return dict(self.values)[key]
 
-    def with_values(self, **kw) -> "Effect":
-        d = dict(self.values)
-        d.update({k: float(v) for k, v in kw.items()})
-        return make_effect(self.name, d)
-
 
 def make_effect(name: str, values: dict, source: str = "<effects>") -> Effect:
     """An Effect from a name and parameter values; PackmjError naming the key and the expected range otherwise."""

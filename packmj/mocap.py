@@ -172,10 +172,6 @@ class MarkerTrial:
     def n_frames(self) -> int:
         return int(self.xyz_m.shape[0])
 
-    def frame_number(self, row: int) -> int:
-        """File frame number of row ``row``."""
-        return self.first_frame + int(row)
-
     def _index(self, label: str) -> int:
         name = Path(self.path).name
         amb = dict(self.ambiguous)

@@ -26,7 +26,7 @@ from scipy.spatial.transform import Rotation
 
 from .errors import PackmjError
 from .kinematics import axis_vector, lab_to_paper
-from .response import distinct_names, write_all_atomic
+from .response import distinct_names
 
 FORCE_ID, POINT_ID, TORQUE_ID = "pack_force_v", "pack_force_p", "pack_torque_"
 COLUMNS = ("time",) + tuple(f"{FORCE_ID}{a}" for a in "xyz") + tuple(f"{POINT_ID}{a}" for a in "xyz") + \
@@ -92,15 +92,9 @@ def xml_text(mot_name: str, body: str = DEFAULT_BODY) -> str:
     return '<?xml version="1.0" encoding="UTF-8" ?>\n' + ET.tostring(doc, encoding="unicode") + "\n"
 
 
-def write_external_loads(res, out_dir, *, body: str = DEFAULT_BODY) -> dict:
-    """For every trial of a ReplayResult: DIR/<stem>_pack_loads.mot and .xml (the simulated pack load)."""
-    writers, paths = external_loads_outputs(res, out_dir, body=body)
-    write_all_atomic(writers)
-    return paths
-
-
 def external_loads_outputs(res, out_dir, *, body: str = DEFAULT_BODY) -> tuple[dict, dict]:
-    """({path: writer(tmp)}, {key: path}) of write_external_loads, for an all-or-nothing write with others."""
+    """For every trial of a ReplayResult, DIR/<stem>_pack_loads.mot and .xml (the simulated pack load):
+    ({path: writer(tmp)}, {key: path}), for an all-or-nothing write with the other outputs."""
     out = Path(out_dir)
     if not body or any(c in body for c in "<>&\"'"):
         raise PackmjError(f"--opensim-body {body!r}: expected an OpenSim body name")
@@ -114,16 +108,3 @@ def external_loads_outputs(res, out_dir, *, body: str = DEFAULT_BODY) -> tuple[d
         writers[xml] = (lambda t: lambda tmp: Path(tmp).write_text(t, encoding="utf-8"))(text_xml)
         paths[f"{stem}_mot"], paths[f"{stem}_xml"] = mot, xml
     return writers, paths
-
-
-def read_mot(path) -> tuple[dict, list[str], np.ndarray]:
-    """Read an OpenSim storage file: (header key=value dict, column names, data (N, C))."""
-    lines = Path(path).read_text(encoding="utf-8").splitlines()
-    try:
-        end = next(i for i, ln in enumerate(lines) if ln.strip().lower() == "endheader")
-    except StopIteration:
-        raise PackmjError(f"{path}: no 'endheader' line: not an OpenSim storage file") from None
-    header = dict(ln.split("=", 1) for ln in lines[1:end] if "=" in ln and not ln.startswith("#"))
-    cols = lines[end + 1].split("\t")
-    data = np.array([[float(x) for x in ln.split("\t")] for ln in lines[end + 2:] if ln.strip()])
-    return header, cols, data
