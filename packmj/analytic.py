@@ -25,11 +25,10 @@ import numpy as np
 
 from .errors import PackmjError
 from .pack import G_MPS2, Pack, solve_u_ddot
+from .chain import U_LIMIT_M  # noqa: F401  (re-exported: the engines' divergence limit)
 from .response import PackResponse, check_finite
 from .trunk import TrunkMotion, TrunkState
 
-#: A pack that slides more than this along the back has left the model's validity: report divergence.
-U_LIMIT_M = 0.5
 #: Default largest integration step, s.
 DT_MAX_S = 1e-3
 #: Most integration steps one run may take (the MuJoCo engine's reference tables need ~200 bytes a step).

@@ -29,7 +29,8 @@ from .errors import PackmjError
 
 PARAM_NAMES = ("a1", "a2", "a3", "b1", "b2", "b3", "c1", "c2", "c3")
 PARAM_UNITS = ("N/m", "N/m^2", "N/m^3", "N s/m", "N s^2/m^2", "N s^3/m^3", "kg", "kg s^2/m", "kg s^4/m^2")
-#: |u| beyond which a batch member counts as diverged (as the engines).
+#: A pack that slides more than this along the back has left the model's validity: every engine and batch member
+#: reports divergence beyond it, m (the one definition; packmj.analytic re-exports it).
 U_LIMIT_M = 0.5
 
 

@@ -19,6 +19,11 @@ from .errors import PackmjError
 from .events import SIDES, GaitEvent, sort_events
 
 #: Plausible stride duration, s.
+#: Points of a gait-cycle curve (0, 1, ..., 100 % of the cycle).
+N_POINTS = 101
+#: Cycles that start or end closer than this to a trial's first / last sample are not used (filter and spline
+#: end effects), s.
+EDGE_S = 0.1
 MIN_CYCLE_S = 0.4
 MAX_CYCLE_S = 2.5
 #: With at least MEDIAN_RULE_MIN_CYCLES candidates, a stride longer than MEDIAN_FACTOR x the median (a missed heel
@@ -236,7 +241,7 @@ def format_phases(summary: dict, *, with_sd: bool = False) -> str:
 # ----------------------------------------------------------------------------------------------------------------
 # normalisation and ensembles
 
-def normalise(time_s, values, cycle: Cycle, n_points: int = 101) -> np.ndarray:
+def normalise(time_s, values, cycle: Cycle, n_points: int = N_POINTS) -> np.ndarray:
     """Resample values to ``n_points`` equally spaced instants 0 … 100 % of ``cycle`` (101: every 1 %).
 
     Parameters
@@ -292,7 +297,7 @@ def _window(t, a, b, n, finite):
     return i0, i1, np.clip(tq, t[i0], t[i1])  # within tol of the covered span
 
 
-def normaliser(time_s, cycle: Cycle, n_points: int = 101) -> tuple[slice, np.ndarray]:
+def normaliser(time_s, cycle: Cycle, n_points: int = N_POINTS) -> tuple[slice, np.ndarray]:
     """The linear map of ``normalise`` for series finite around the cycle: (window, W) such that
     normalise(time_s, y, cycle) equals W @ y[window] (the spline is linear in the data). For resampling many
     series on one cycle."""

@@ -70,10 +70,8 @@ CV_MIN = 0.1
 ALPHA = 0.05
 #: Cycles starting this soon after a trial's first sample are not used (the initial state's transient), s.
 BURN_IN_S = 0.5
-EDGE_S = 0.1
 #: Integration step of the fits (the trial's sample interval divided down to at most this), s.
 DT_MAX_S = 0.005
-N_POINTS = 101
 N_PERM = 4096
 #: back_friction's normal force comes from the trunk motion low-passed at this cut-off, Hz: the acceleration of a
 #: marker-derived trunk is noisy (~1 m/s^2 at 0.5 mm and 15 Hz), and the noise inflates |F_px| (a low-biased mu).
@@ -233,10 +231,10 @@ def prepare(trial, pack: Pack, *, cycle_side: str = "left") -> DTrial:
     phd0 = float(CubicSpline(tr.time_s, meas.roll_rad)(tr.time_s[0], 1))
     t = tr.time_s
     found = cyc.find_cycles(trial.events, side=cycle_side, t_start_s=t[0] - 1e-6, t_end_s=t[-1] + 1e-6)
-    use = [c for c in found if c.start_s >= t[0] + BURN_IN_S and c.end_s <= t[-1] - EDGE_S]
+    use = [c for c in found if c.start_s >= t[0] + BURN_IN_S and c.end_s <= t[-1] - cyc.EDGE_S]
     idx = [np.flatnonzero((t >= c.start_s - 1e-9) & (t < c.end_s - 1e-9)) for c in use]
-    norm = [cyc.normaliser(t, c, N_POINTS) for c in use]
-    mc = {ch: np.array([W @ obs[ch][w] for w, W in norm]).reshape(len(use), N_POINTS) for ch in CHANNELS}
+    norm = [cyc.normaliser(t, c, cyc.N_POINTS) for c in use]
+    mc = {ch: np.array([W @ obs[ch][w] for w, W in norm]).reshape(len(use), cyc.N_POINTS) for ch in CHANNELS}
     return DTrial(name=trial.name, time_s=t, h_s=h, n_sub=n_sub, F=F, kin=kin, d_m=pack.d_m, meas=obs,
                   s0=(float(meas.u_m[0]), float(meas.u_dot_mps[0]), float(z[0]), zd0, float(meas.roll_rad[0]), phd0),
                   g0=gravity_pack(ks.R_trunk_to_world[:1])[0], cycles=use, idx=idx, norm=norm, meas_curves=mc)
@@ -851,7 +849,7 @@ def plot_curves(d: Discovery, path) -> None:
 
     from .discrepancy import display_unit
 
-    pct = np.linspace(0, 100, N_POINTS)
+    pct = np.linspace(0, 100, cyc.N_POINTS)
     fig, axs = plt.subplots(len(CHANNELS), 2, figsize=(9.0, 2.1 * len(CHANNELS)), sharex=True, squeeze=False)
     for col, (fit, label) in enumerate(((d.before, "before"), (d.after, "after: " + (", ".join(d.effects) or d.effect)))):
         for row, ch in enumerate(CHANNELS):

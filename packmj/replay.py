@@ -47,9 +47,7 @@ SIM_MODES = ("steady", "continuous")
 LEAD_S = 0.1
 #: Warning lines printed in the one-screen summary (all are in summary.json).
 MAX_WARNING_LINES = 8
-#: Cycles that start or end closer than this to the first / last sample are not used (end effects).
-EDGE_S = 0.1
-N_POINTS = 101
+EDGE_S, N_POINTS = cyc.EDGE_S, cyc.N_POINTS  # (packmj.cycles) re-exported: replay's contract
 
 
 @dataclass(frozen=True)
