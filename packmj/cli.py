@@ -121,7 +121,8 @@ def _rrd_path(path: str, out_dir: Path | None = None) -> Path:
 
 
 def _marker_map(args):
-    """The marker map of --markers (default: everything matched and detected), with --subject applied."""
+    """The marker map of --markers (default: everything matched and detected), with the command's --subject,
+    --cutoff and --cycle-side applied (those it has)."""
     from dataclasses import replace
 
     from .markermap import load_marker_map
@@ -130,23 +131,21 @@ def _marker_map(args):
     subject = getattr(args, "subject", None)
     if subject is not None and not subject.strip():
         raise PackmjError(f"--subject {subject!r}: expected a subject name (the NAME of NAME:LABEL)")
-    return replace(mm, subject=subject) if subject else mm
-
-
-def _replay_inputs(args):
-    """The pack, the marker map (with --cutoff / --cycle-side applied) of a replay-like command."""
-    from dataclasses import replace
-
-    from .pack import load_pack
-
-    pack = load_pack(args.pack)
-    mm = _marker_map(args)
+    if subject:
+        mm = replace(mm, subject=subject)
     if getattr(args, "cutoff", None) is not None:
         _finite("--cutoff", args.cutoff, 0.0, 1e4, "a cut-off frequency >= 0 Hz (0: no filter)")
         mm = replace(mm, cutoff_hz=args.cutoff)
     if getattr(args, "cycle_side", None):
         mm = replace(mm, cycle_side=args.cycle_side)
-    return pack, mm
+    return mm
+
+
+def _replay_inputs(args):
+    """The pack and the marker map (options applied: _marker_map) of a replay-like command."""
+    from .pack import load_pack
+
+    return load_pack(args.pack), _marker_map(args)
 
 
 def cmd_view(args) -> int:
@@ -253,8 +252,6 @@ def _write_replay_outputs(args, res, out: Path, rrd: Path | None, prog) -> int:
 
 
 def cmd_inspect(args) -> int:
-    from dataclasses import replace
-
     from .inspection import inspect_trial, inspection_text, marker_map_toml
     from .pack import load_pack
     from .response import check_not_inputs, write_atomic
@@ -263,8 +260,6 @@ def cmd_inspect(args) -> int:
     if out is not None:
         check_not_inputs([out], [args.trial, args.markers, args.grf, args.pack])
     mm = _marker_map(args)
-    if args.cycle_side:
-        mm = replace(mm, cycle_side=args.cycle_side)
     ins = inspect_trial(args.trial, mm, grf=args.grf, pack=load_pack(args.pack) if args.pack else None)
     print(inspection_text(ins))
     if out is not None:

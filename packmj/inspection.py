@@ -10,6 +10,7 @@ settings: replaying with it gives what replaying without a map gives.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -120,12 +121,9 @@ def inspection_text(ins: Inspection) -> str:
     return "\n".join(lines)
 
 
-def _toml_str(s: str) -> str:
-    return '"' + str(s).replace("\\", "\\\\").replace('"', '\\"') + '"'
-
-
 def marker_map_toml(ins: Inspection) -> str:
-    """A complete marker map (every section, every key the trial resolved) for the inspected trial.
+    """A complete marker map (every section, every key the trial resolved) for the inspected trial; strings are
+    quoted by json.dumps (a JSON string is a TOML basic string, as packmj.pack writes keys).
 
     Needs the trunk landmarks matched and the lab axes found (raises PackmjError otherwise)."""
     f, mm = ins.findings, ins.mm
@@ -136,22 +134,22 @@ def marker_map_toml(ins: Inspection) -> str:
     raw = f["raw"]
     out = [f"# packmj marker map for {ins.path.name}, written by packmj inspect. Every key is optional: delete a",
            "# key to have it detected again. Labels are the file's own spelling.", "", "[lab]",
-           f"up = {_toml_str(f['lab_up'])}        # found: {f['lab_how']}",
-           f"forward = {_toml_str(f['lab_forward'])}",
-           f"units = {_toml_str(mm.units if mm.units != 'auto' else raw.units)}"]
+           f"up = {json.dumps(f['lab_up'])}        # found: {f['lab_how']}",
+           f"forward = {json.dumps(f['lab_forward'])}",
+           f"units = {json.dumps(mm.units if mm.units != 'auto' else raw.units)}"]
     if rm.subject:
-        out.append(f"subject = {_toml_str(rm.subject)}")
-    out += ["", "[thorax]", f"set = {_toml_str(rm.trunk_set)}"]
+        out.append(f"subject = {json.dumps(rm.subject)}")
+    out += ["", "[thorax]", f"set = {json.dumps(rm.trunk_set)}"]
     for role in SET_ROLES[rm.trunk_set]:
-        out.append(f"{role} = {_toml_str(rm.trunk[role])}")
+        out.append(f"{role} = {json.dumps(rm.trunk[role])}")
     out.append(f"com_offset_m = [{', '.join(repr(float(x)) for x in mm.com_offset_m)}]   # trunk CoM from IJ, "
                "trunk axes, m")
-    out += ["", "[events]", f"source = {_toml_str(mm.event_source)}"]
+    out += ["", "[events]", f"source = {json.dumps(mm.event_source)}"]
     for role, lab in rm.feet.items():
-        out.append(f"{role} = {_toml_str(lab)}")
+        out.append(f"{role} = {json.dumps(lab)}")
     if rm.pelvis:
-        out.append(f"pelvis = [{', '.join(_toml_str(x) for x in rm.pelvis)}]")
-    out += [f"force_threshold_N = {mm.force_threshold_N!r}", f"cycle_side = {_toml_str(mm.cycle_side)}",
+        out.append(f"pelvis = [{', '.join(json.dumps(x) for x in rm.pelvis)}]")
+    out += [f"force_threshold_N = {mm.force_threshold_N!r}", f"cycle_side = {json.dumps(mm.cycle_side)}",
             "", "[processing]", f"cutoff_hz = {mm.cutoff_hz!r}",
             f"orientation_cutoff_hz = {mm.orientation_cutoff_hz!r}", f"max_gap_s = {mm.max_gap_s!r}", ""]
     return "\n".join(out)

@@ -180,7 +180,8 @@ class WalkingEvidence:
         return (f"no walking: trunk travel {self.travel_m:.2f} m in {self.duration_s:.1f} s and no stride-periodic "
                 f"vertical motion (vertical RMS {1e3 * self.vertical_rms_m:.1f} mm, step autocorrelation {r}; "
                 f"walking needs {WALKING_TRAVEL_M:g} m of travel at >= {WALKING_SPEED_MPS:g} m/s, or "
-                f">= {1e3 * STEP_VERTICAL_RMS_M:g} mm and >= {STEP_AUTOCORRELATION:g} at a lag of {STEP_PERIOD_S[0]:g}-{STEP_PERIOD_S[1]:g} s)")
+                f">= {1e3 * STEP_VERTICAL_RMS_M:g} mm and >= {STEP_AUTOCORRELATION:g} at a lag of "
+                f"{STEP_PERIOD_S[0]:g}-{STEP_PERIOD_S[1]:g} s)")
 
 
 def walking_evidence(time_s: np.ndarray, trunk_m: np.ndarray) -> WalkingEvidence:

@@ -69,7 +69,8 @@ SET_ROLES = {"isb": ("C7", "T8", "IJ", "PX"), "isb_no_t8": ("C7", "IJ", "PX"),
              "davis": ("C7", "right_acromion", "left_acromion", "sacrum")}
 #: The landmarks of each set that move with the thorax (the sacrum does not: the trunk CoM is placed from these).
 THORAX_ROLES = {"isb": SET_ROLES["isb"], "isb_no_t8": SET_ROLES["isb_no_t8"],
-                "shoulders": ("IJ", "right_acromion", "left_acromion"), "davis": ("C7", "right_acromion", "left_acromion")}
+                "shoulders": ("IJ", "right_acromion", "left_acromion"),
+                "davis": ("C7", "right_acromion", "left_acromion")}
 
 _SECTIONS = {
     "lab": {"up", "forward", "units", "subject"},

@@ -388,20 +388,22 @@ def _plates_and_kinematics(plate_events, plate_source: str, feet, R: np.ndarray,
     matched pairs of their kind (Zeni's systematic offset from contact, measured on this trial), so that a
     cycle between a plate event and a kinematic one is not biased by it; unshifted where none matched."""
     kin = _kinematic_events(feet, R)
+
+    def plate_twins(k):  # plate events of k's foot and kind within SAME_EVENT_S of it
+        return [p for p in plate_events
+                if (p.side, p.kind) == (k.side, k.kind) and abs(p.time_s - k.time_s) < SAME_EVENT_S]
+
     pairs = {}
     keep = []
     for k in kin:
-        match = [p for p in plate_events if p.side == k.side and p.kind == k.kind
-                 and abs(p.time_s - k.time_s) < SAME_EVENT_S]
+        match = plate_twins(k)
         if match:
             pairs.setdefault(k.kind, []).append(min(match, key=lambda p: abs(p.time_s - k.time_s)).time_s - k.time_s)
         else:
             keep.append(k)
     shift = {kind: float(np.median(d)) for kind, d in pairs.items()}
-    keep = [replace(k, time_s=k.time_s + shift.get(k.kind, 0.0)) for k in keep]
-    # a shifted event that now lies at a plate event of its foot and kind is that event too
-    keep = [k for k in keep if not any(p.side == k.side and p.kind == k.kind and abs(p.time_s - k.time_s) < SAME_EVENT_S
-                                       for p in plate_events)]
+    # shifted; one that now lies at a plate event of its foot and kind is that event too
+    keep = [k for k in (replace(k, time_s=k.time_s + shift.get(k.kind, 0.0)) for k in keep) if not plate_twins(k)]
     said = ", ".join(f"{kind} by {1e3 * v:+.0f} ms ({len(pairs[kind])} matched)" for kind, v in shift.items())
     warnings.append(f"gait events: {len(plate_events)} from the force plates, {len(keep)} from foot kinematics (Zeni) "
                     f"where the plates saw no contact" + (f", shifted to the plates' timing: {said}" if said else
