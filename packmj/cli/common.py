@@ -1,0 +1,170 @@
+"""What several ``packmj`` commands share: checks of output paths and numeric options, the marker map of the trial
+options, and the argparse parent parsers of the option groups they have in common.
+
+Each parent is made by a function (a fresh parser each time, ``add_help=False``) and passed to ``add_parser`` with
+``parents=[...]``; a command adds its own options after them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from dataclasses import replace
+from pathlib import Path
+
+from packmj.engines.simulate import ENGINES
+from packmj.errors import PackmjError
+from packmj.lab.markermap import load_marker_map
+from packmj.model.pack import load_pack
+
+# -- output paths ---------------------------------------------------------------------------------------------
+
+
+def output_path(path: str) -> Path:
+    """An output file in an existing folder (not a folder itself)."""
+    p = Path(path)
+    if not p.parent.exists():
+        raise PackmjError(f"{p}: output folder {p.parent} does not exist")
+    if p.is_dir():
+        raise PackmjError(f"{p}: is a folder; expected an output file name")
+    return p
+
+
+def output_dir(path: str) -> Path:
+    """An output folder: existing, or created if its parent exists (only after the inputs were read)."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise PackmjError(f"{p}: exists and is not a folder; expected an output folder")
+    if not p.exists() and not p.parent.exists():
+        raise PackmjError(f"{p}: parent folder {p.parent} does not exist")
+    return p
+
+
+def rrd_path(path: str, out_dir: Path | None = None) -> Path:
+    """--rrd FILE.rrd: in an existing folder, or in the output folder the command creates."""
+    p = Path(path)
+    if out_dir is None or p.parent.resolve() != out_dir.resolve():
+        p = output_path(path)
+    if p.suffix.lower() != ".rrd":
+        raise PackmjError(f"--rrd {p}: expected a rerun recording file name ending in .rrd")
+    return p
+
+
+class NewDir:
+    """Create an output folder for writing; remove it again if it was new and the writing failed."""
+
+    def __init__(self, p: Path):
+        self.p, self.created = p, not p.exists()
+
+    def __enter__(self):
+        self.p.mkdir(exist_ok=True)
+        return self.p
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is not None and self.created:
+            try:
+                self.p.rmdir()
+            except OSError:
+                pass
+        return False
+
+
+# -- option values ----------------------------------------------------------------------------------------------
+
+
+def finite(name: str, v: float | None, lo: float, hi: float, what: str) -> float | None:
+    """A numeric option must be finite and in [lo, hi] (None: not given, passes)."""
+    if v is None:
+        return v
+    if not (math.isfinite(v) and lo <= v <= hi):
+        raise PackmjError(f"{name} {v}: expected {what}")
+    return v
+
+
+def marker_map(args):
+    """The marker map of --markers (default: everything matched and detected), with the command's --subject,
+    --cutoff and --cycle-side applied (those it has)."""
+    mm = load_marker_map(args.markers)
+    subject = getattr(args, "subject", None)
+    if subject is not None and not subject.strip():
+        raise PackmjError(f"--subject {subject!r}: expected a subject name (the NAME of NAME:LABEL)")
+    if subject:
+        mm = replace(mm, subject=subject)
+    if getattr(args, "cutoff", None) is not None:
+        finite("--cutoff", args.cutoff, 0.0, 1e4, "a cut-off frequency >= 0 Hz (0: no filter)")
+        mm = replace(mm, cutoff_hz=args.cutoff)
+    if getattr(args, "cycle_side", None):
+        mm = replace(mm, cycle_side=args.cycle_side)
+    return mm
+
+
+def replay_inputs(args):
+    """The pack and the marker map (options applied: :func:`marker_map`) of a replay-like command."""
+    return load_pack(args.pack), marker_map(args)
+
+
+# -- option groups (argparse parents) -----------------------------------------------------------------------------
+
+
+def _parent() -> argparse.ArgumentParser:
+    return argparse.ArgumentParser(add_help=False)
+
+
+def trial_inputs(*, many: bool) -> argparse.ArgumentParser:
+    """--markers, --subject and --grf of commands that read trials; ``many``: --grf repeats, one per trial."""
+    p = _parent()
+    g = p.add_argument_group("trial inputs")
+    g.add_argument("--markers", metavar="MAP.toml", help="marker map (default: labels matched, lab axes detected)")
+    g.add_argument("--subject", metavar="NAME", help="the subject prefix (NAME:LABEL) of a file with several")
+    if many:
+        g.add_argument("--grf", action="append", metavar="GRF.mot",
+                       help="OpenSim GRF .mot for a TRC trial (repeat: one per trial, in order)")
+    else:
+        g.add_argument("--grf", metavar="GRF.mot", help="OpenSim GRF .mot of a TRC trial")
+    return p
+
+
+def cycle_side() -> argparse.ArgumentParser:
+    """--cycle-side: which heel strikes start the gait cycles."""
+    p = _parent()
+    p.add_argument("--cycle-side", choices=("left", "right"), help="gait cycle = heel strike to heel strike of this "
+                   "side (default left, or the map's)")
+    return p
+
+
+def pack_file() -> argparse.ArgumentParser:
+    """--pack PACK.toml, required."""
+    p = _parent()
+    p.add_argument("--pack", required=True, metavar="PACK.toml", help="pack file (docs/formats.md#pack-file)")
+    return p
+
+
+def out_dir() -> argparse.ArgumentParser:
+    """--out DIR, required: the output folder."""
+    p = _parent()
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (created if its parent exists)")
+    return p
+
+
+def rrd_file() -> argparse.ArgumentParser:
+    """--rrd FILE.rrd: write (keep) the rerun recording."""
+    p = _parent()
+    p.add_argument("--rrd", metavar="FILE.rrd", help="write the rerun recording to this file and keep it: trunk and "
+                   "pack boxes, markers (measured and model), force arrows, time series and gait-cycle curves (open "
+                   "it with packmj view FILE.rrd)")
+    return p
+
+
+def engine() -> argparse.ArgumentParser:
+    """--engine: which engine integrates the model."""
+    p = _parent()
+    p.add_argument("--engine", choices=tuple(ENGINES), default="mujoco", help="MuJoCo (default) or the analytic "
+                   "reference engine")
+    return p
+
+
+def quiet() -> argparse.ArgumentParser:
+    """--quiet: no progress bar."""
+    p = _parent()
+    p.add_argument("--quiet", action="store_true", help="no progress bar (it is drawn only on a terminal)")
+    return p
