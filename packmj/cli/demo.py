@@ -1,4 +1,5 @@
-"""``packmj demo``: the default pack on the default walking gait, from rest and in periodic steady state."""
+"""``packmj demo``: the default pack on the default walking gait, from rest and in periodic steady state, then
+the same walking measured in the virtual lab and replayed."""
 
 from __future__ import annotations
 
@@ -8,12 +9,20 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import PackmjError
-from .gait import WalkingGait, walking_trunk_motion
-from .pack import default_pack, load_pack, pack_to_toml
-from .response import write_atomic, write_response_csv
-from .simulate import make_engine
-from .steady import steady_state_paper, steady_state_shooting
+from packmj.engines.simulate import make_engine
+from packmj.engines.steady import steady_state_paper, steady_state_shooting
+from packmj.errors import PackmjError
+from packmj.files import write_atomic
+from packmj.lab.markermap import load_marker_map
+from packmj.model.gait import WalkingGait, walking_trunk_motion
+from packmj.model.pack import default_pack, load_pack, pack_to_toml
+from packmj.model.response import write_response_csv
+from packmj.outputs.figures import paper_figures
+from packmj.outputs.recording import write_recording
+from packmj.outputs.report import write_report
+from packmj.workflows.discrepancy import MAIN_CHANNELS, P_DIFFERS
+from packmj.workflows.replay import replay, write_replay
+from packmj.workflows.synth import CoreTruth, SynthOptions, gait_source, synthesize, write_synth
 
 
 def _range(a) -> list[float]:
@@ -21,7 +30,20 @@ def _range(a) -> list[float]:
 
 
 def run_demo(out: Path, *, n_cycles: int = 10) -> dict:
-    """Run the demo into folder ``out`` (created); returns the summary it prints and writes."""
+    """Run the demo into a folder and print its summary.
+
+    Parameters
+    ----------
+    out : Path
+        Output folder; created (with its parents) if missing.
+    n_cycles : int
+        Strides of generated walking.
+
+    Returns
+    -------
+    dict
+        The summary, also written to ``out/summary.json``.
+    """
     if out.exists() and not out.is_dir():
         raise PackmjError(f"{out}: exists and is not a folder")
     out.mkdir(parents=True, exist_ok=True)
@@ -85,13 +107,6 @@ def run_demo(out: Path, *, n_cycles: int = 10) -> dict:
 def _virtual_lab(out: Path, gait: WalkingGait, pack, n_cycles: int) -> dict:
     """The walking measured in the virtual lab (pack markers, 0.5 mm noise), replayed against the model: the
     replay folder with its figures, its HTML report and its rerun recording."""
-    from .figures import paper_figures
-    from .markermap import load_marker_map
-    from .recording import write_recording
-    from .replay import replay, write_replay
-    from .discrepancy import MAIN_CHANNELS, P_DIFFERS
-    from .report import write_report
-    from .synth import CoreTruth, SynthOptions, gait_source, synthesize, write_synth
 
     lab, rep = out / "virtual_lab", out / "replay"
     lab.mkdir(exist_ok=True)
@@ -105,7 +120,26 @@ def _virtual_lab(out: Path, gait: WalkingGait, pack, n_cycles: int) -> dict:
     rrd = write_recording(res, rep / "demo_walk.rrd")
     html = write_report(rep)
     differ = [ch for ch in MAIN_CHANNELS if ch in res.gaps and res.gaps[ch].p_value < P_DIFFERS]
+    verdict = ("differs on " + ", ".join(differ) if differ
+               else "no main channel differs beyond the cycle-to-cycle variability")
     print(f"  virtual lab: {res.n_cycles} measured gait cycles (pack markers, 0.5 mm noise) replayed against the "
-          f"model: {'differs on ' + ', '.join(differ) if differ else 'no main channel differs beyond the cycle-to-cycle variability'}")
+          f"model: {verdict}")
     return {"trial": str(files["c3d"]), "cycles": res.n_cycles, "differs": differ, "report": str(html),
             "recording": str(rrd)}
+
+
+def cmd_demo(args) -> int:
+    run_demo(Path(args.out))
+    return 0
+
+
+def register(subparsers) -> None:
+    """Add the ``demo`` parser to ``subparsers`` (of ``packmj``'s parser)."""
+    d = subparsers.add_parser(
+        "demo", help="simulate the default pack on the default walking gait",
+        description="Writes trunk_motion.csv, pack.toml, response.csv (from rest), steady_state.csv (one periodic "
+        "cycle) and summary.json into DIR, then the walking measured in the virtual lab (DIR/virtual_lab/) and its "
+        "replay with figures, report and recording (DIR/replay/), and prints a summary.")
+    d.add_argument("--out", default="packmj_demo_output", metavar="DIR", help="output folder (default "
+                   "packmj_demo_output)")
+    d.set_defaults(func=cmd_demo)

@@ -1,0 +1,137 @@
+"""``packmj replay`` (measured trials replayed in the model, compared over gait cycles) and ``packmj inspect``
+(what replay would use for a trial, without simulating)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from packmj.cli.common import (
+    NewDir,
+    cycle_side,
+    engine,
+    marker_map,
+    out_dir,
+    output_dir,
+    output_path,
+    pack_file,
+    quiet,
+    replay_inputs,
+    rrd_file,
+    rrd_path,
+    trial_inputs,
+)
+from packmj.errors import PackmjError
+from packmj.files import check_not_inputs, write_all_atomic, write_atomic
+from packmj.lab.opensim import external_loads_outputs
+from packmj.model.pack import load_pack
+from packmj.outputs.figures import figure_outputs
+from packmj.outputs.recording import recording_outputs
+from packmj.progress import Progress
+from packmj.workflows.inspection import inspect_trial, inspection_text, marker_map_toml
+from packmj.workflows.replay import SIM_MODES, replay, replay_outputs, summary_text
+
+#: Outputs an earlier replay may have left in the folder that this one need not write (named in a note).
+_OPTIONAL_OUTPUTS = ("report.html", "fig_*.png", "fig_*.svg", "*_pack_loads.mot", "*_pack_loads.xml", "*.rrd")
+
+
+def cmd_replay(args) -> int:
+    out = output_dir(args.out)
+    pack, mm = replay_inputs(args)
+    rrd = rrd_path(args.rrd, out) if args.rrd else None
+
+    prog = Progress(len(args.trials), "replay", quiet=args.quiet)
+    try:
+        res = replay(args.trials, pack, mm, grf=args.grf, engine=args.engine, sim_mode=args.sim, progress=prog)
+        prog.status("writing the outputs")
+        return _write_replay_outputs(args, res, out, rrd, prog)
+    finally:
+        prog.close()
+
+
+def _write_replay_outputs(args, res, out: Path, rrd: Path | None, prog) -> int:
+    if args.figures and not res.n_cycles:
+        raise PackmjError("--figures: no full gait cycle in the trials: the figures are over the gait cycle "
+                          "(nothing written)")
+    writers, paths = replay_outputs(res, out)
+    extra = []
+    if args.opensim:
+        extra.append(external_loads_outputs(res, out, body=args.opensim_body))
+    if args.figures:
+        prog.status("drawing the figures")
+        extra.append(figure_outputs(res, out))
+    if rrd is not None:
+        prog.status("recording for rerun")
+        extra.append(recording_outputs(res, rrd))
+    for w, p in extra:
+        writers.update(w)
+        paths.update(p)
+    check_not_inputs(writers, [*args.trials, args.pack, args.markers, *(args.grf or [])])
+    with NewDir(out):
+        write_all_atomic(writers)  # every output, or none
+    prog.close()
+    print(summary_text(res))
+    print(f"wrote {', '.join(str(p) for p in paths.values())}")
+    written = {Path(p).resolve() for p in writers}
+    stale = sorted(q.name for pat in _OPTIONAL_OUTPUTS for q in out.glob(pat) if q.resolve() not in written)
+    if stale:
+        print(f"note: {out} also holds {', '.join(stale)} from an earlier run, not from this one"
+              + (f" (packmj report {out} writes the report anew)" if "report.html" in stale else ""))
+    return 0
+
+
+def cmd_inspect(args) -> int:
+    out = output_path(args.write_map) if args.write_map else None
+    if out is not None:
+        check_not_inputs([out], [args.trial, args.markers, args.grf, args.pack])
+    mm = marker_map(args)
+    ins = inspect_trial(args.trial, mm, grf=args.grf, pack=load_pack(args.pack) if args.pack else None)
+    print(inspection_text(ins))
+    if out is not None:
+        text = marker_map_toml(ins)
+        write_atomic(out, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
+        print(f"wrote {out} (a complete marker map: edit it and pass it with --markers)")
+    return 0
+
+
+def _register_replay(subparsers) -> None:
+    r = subparsers.add_parser(
+        "replay", parents=[pack_file(), trial_inputs(many=True), out_dir(), engine(), cycle_side(), quiet(),
+                           rrd_file()],
+        help="replay measured trials in the model and compare over gait cycles",
+        description="Reads mocap trials (C3D, or TRC with --grf for forces), a pack file (with [pack.markers] to "
+        "measure the pack) and an optional marker map; writes DIR/timeseries.csv (per sample: trunk CoM, sim_* and "
+        "meas_* channels), DIR/cycles.csv (gait-% mean and SD) and DIR/summary.json, and prints a summary. "
+        "Without pack markers: simulate-only.")
+    r.add_argument("trials", nargs="+", metavar="TRIAL")
+    r.add_argument("--sim", choices=SIM_MODES, default="steady",
+                   help="simulated cycle curves: each cycle's steady state (the paper's method, default) or cut "
+                   "from the whole-trial simulation")
+    r.add_argument("--cutoff", type=float, metavar="HZ", help="low-pass cut-off (default 15 Hz or the map's)")
+    r.add_argument("--opensim", action="store_true", help="also write DIR/<trial>_pack_loads.mot + .xml: the pack's "
+                   "load on the trunk as OpenSim ExternalLoads (ground frame, Y up)")
+    r.add_argument("--opensim-body", default="torso", metavar="BODY", help="OpenSim body the load is applied to "
+                   "(default torso)")
+    r.add_argument("--figures", action="store_true", help="also write DIR/fig_displacement.{png,svg} and "
+                   "DIR/fig_forces.{png,svg} in the layout of the paper's Figs. 6-11")
+    r.set_defaults(func=cmd_replay)
+
+
+def _register_inspect(subparsers) -> None:
+    ip = subparsers.add_parser(
+        "inspect", parents=[trial_inputs(many=False), cycle_side()],
+        help="say what replay would use for a trial (labels, trunk set, lab axes, events, cycles) without "
+        "simulating; write a marker map to edit",
+        description="Loads a trial as replay does and prints what it found: the labels matched and the fallbacks "
+        "taken, the trunk landmark set, the lab axes and how they were found, whether it is walking, the gait "
+        "events and their sources, the cycles, the analysed span and the warnings; or, for a trial replay would "
+        "refuse, what was found and why. Exit 0 either way (2: unreadable file or bad option).")
+    ip.add_argument("trial", metavar="TRIAL")
+    ip.add_argument("--pack", metavar="PACK.toml", help="also check the pack file's [pack.markers] in the trial")
+    ip.add_argument("--write-map", metavar="MAP.toml", help="also write a complete marker map of what was found")
+    ip.set_defaults(func=cmd_inspect)
+
+
+def register(subparsers) -> None:
+    """Add the ``replay`` and ``inspect`` parsers to ``subparsers`` (of ``packmj``'s parser)."""
+    _register_replay(subparsers)
+    _register_inspect(subparsers)
