@@ -1,0 +1,163 @@
+"""The package's rooms and their one-way imports (docs/layout.md), read from the source with ``ast``.
+
+Layers, lowest first: the base modules (errors, files, progress, version) <- model <- engines and lab (which do
+not import each other) <- workflows <- outputs <- cli. ``packmj/__init__.py`` (the public API) sits on top and
+nothing inside the package imports it. Imports of packmj modules are at the top of each file; the only imports
+inside functions are of heavy optional libraries. Module and function sizes are limited so that a reader can hold
+them.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+PKG = Path(__file__).resolve().parents[1] / "packmj"
+BASE = {"errors", "files", "progress", "version"}
+RANK = {"base": 0, "model": 1, "engines": 2, "lab": 2, "workflows": 3, "outputs": 4, "cli": 5}
+#: Libraries that may be imported inside a function (slow to import, or optional).
+LAZY_OK = {"matplotlib", "rerun", "ezc3d", "opensim", "dask", "distributed", "SALib", "spm1d", "pyarrow"}
+MAX_FUNCTION_LINES = 80
+MAX_MODULE_LINES = 700
+#: Functions exempt from MAX_FUNCTION_LINES, as (module, function): none (each command's parser is in its module).
+PARSER_TABLES: set[tuple[str, str]] = set()
+
+
+def module_name(path: Path) -> str:
+    parts = list(path.relative_to(PKG.parent).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def room(mod: str) -> str:
+    parts = mod.split(".")
+    if mod == "packmj.__main__":
+        return "cli"
+    if len(parts) == 1:
+        return "api"
+    return parts[1] if parts[1] in RANK else "base" if parts[1] in BASE else parts[1]
+
+
+def modules() -> dict[str, ast.Module]:
+    return {module_name(p): ast.parse(p.read_text(encoding="utf-8"), str(p)) for p in sorted(PKG.rglob("*.py"))}
+
+
+def packmj_imports(mod: str, tree: ast.Module, mods) -> list[tuple[str, ast.AST]]:
+    """(imported packmj module, node) for every import of a packmj module in the file, wherever it is."""
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out += [(a.name, node) for a in node.names if a.name.split(".")[0] == "packmj"]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                raise AssertionError(f"{mod}:{node.lineno}: relative import; packmj imports by full module path")
+            target = node.module or ""
+            if target.split(".")[0] != "packmj":
+                continue
+            for a in node.names:  # `from packmj.lab import cycles` imports the module packmj.lab.cycles
+                out.append((f"{target}.{a.name}" if f"{target}.{a.name}" in mods else target, node))
+    return out
+
+
+MODS = modules()
+PACKAGES = {module_name(p) for p in PKG.rglob("__init__.py")}
+
+
+def graph() -> dict[str, set[str]]:
+    return {m: {t for t, _ in packmj_imports(m, tree, MODS) if t in MODS and t != m} for m, tree in MODS.items()}
+
+
+def test_every_module_is_in_a_room():
+    unknown = sorted(m for m in MODS if room(m) not in RANK and room(m) != "api")
+    assert not unknown, f"modules outside the rooms {sorted(RANK)}: {unknown}"
+
+
+def find_cycles(g: dict[str, set[str]]) -> list[list[str]]:
+    state, cycles = {}, []
+
+    def visit(m, stack):
+        state[m] = 1
+        for t in sorted(g.get(m, ())):
+            if state.get(t) == 1:
+                cycles.append(stack[stack.index(t):] + [t])
+            elif t not in state:
+                visit(t, stack + [t])
+        state[m] = 2
+
+    for m in sorted(g):
+        if m not in state:
+            visit(m, [m])
+    return cycles
+
+
+def layer_violations(g: dict[str, set[str]]) -> list[str]:
+    bad = []
+    for m, targets in g.items():
+        if room(m) == "api":
+            continue
+        for t in targets:
+            if room(t) == "api":
+                bad.append(f"{m} imports the public API module packmj (import the defining module)")
+            elif RANK[room(t)] > RANK[room(m)] or (RANK[room(t)] == RANK[room(m)] and room(t) != room(m)):
+                bad.append(f"{m} ({room(m)}) imports {t} ({room(t)})")
+    return sorted(bad)
+
+
+def test_no_import_circles():
+    cycles = find_cycles(graph())
+    assert not cycles, "import circles: " + "; ".join(" -> ".join(c) for c in cycles)
+
+
+def test_imports_go_down_the_layers_only():
+    bad = layer_violations(graph())
+    assert not bad, "\n".join(bad)
+
+
+def test_imports_at_the_top_except_heavy_libraries():
+    bad = []
+    for m, tree in MODS.items():
+        for fn in ast.walk(tree):
+            if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                continue
+            for node in ast.walk(fn):
+                if isinstance(node, ast.Import):
+                    names = [a.name for a in node.names]
+                elif isinstance(node, ast.ImportFrom):
+                    names = ["." if node.level else node.module]
+                else:
+                    continue
+                bad += [f"{m}:{node.lineno} imports {n} inside {fn.name}()" for n in names
+                        if n.split(".")[0] not in LAZY_OK]
+    assert not bad, "\n".join(bad)
+
+
+def test_the_layer_checks_can_fail():
+    """An engine that imports the lab, a model module that imports a workflow, and a circle are all found."""
+    fake = {"packmj.engines.x": "from packmj.lab.trial import load_trial\n",
+            "packmj.lab.trial": "from packmj.engines.x import y\n",
+            "packmj.model.pack": "from packmj.workflows import replay\n",
+            "packmj.workflows.replay": "import numpy\n"}
+    trees = {m: ast.parse(s) for m, s in fake.items()}
+    g = {m: {t for t, _ in packmj_imports(m, tree, fake) if t != m} for m, tree in trees.items()}
+    assert find_cycles(g) == [["packmj.engines.x", "packmj.lab.trial", "packmj.engines.x"]]
+    assert layer_violations(g) == ["packmj.engines.x (engines) imports packmj.lab.trial (lab)",
+                                   "packmj.lab.trial (lab) imports packmj.engines.x (engines)",
+                                   "packmj.model.pack (model) imports packmj.workflows.replay (workflows)"]
+
+
+def _functions(tree):
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            yield node
+
+
+@pytest.mark.parametrize("mod", sorted(MODS))
+def test_sizes_a_reader_can_hold(mod):
+    tree = MODS[mod]
+    path = PKG.parent / (mod.replace(".", "/") + ("/__init__.py" if mod in PACKAGES else ".py"))
+    n_lines = len(path.read_text(encoding="utf-8").splitlines())
+    assert n_lines <= MAX_MODULE_LINES, f"{mod}: {n_lines} lines (limit {MAX_MODULE_LINES}): split it at a seam"
+    long = [f"{f.name} ({f.end_lineno - f.lineno + 1} lines)" for f in _functions(tree)
+            if f.end_lineno - f.lineno + 1 > MAX_FUNCTION_LINES and (mod, f.name) not in PARSER_TABLES]
+    assert not long, f"{mod}: functions over {MAX_FUNCTION_LINES} lines: {', '.join(long)}"
