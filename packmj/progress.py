@@ -9,6 +9,7 @@ ends (``close`` or leaving the ``with`` block), so the command's own summary on 
 from __future__ import annotations
 
 import os
+import shutil
 import sys
 import time
 
@@ -39,7 +40,6 @@ class Progress:
             head = f"{self.what} [{bar:<20}] {k}/{self.total}"
         else:
             head = f"{self.what} {self.done}"
-        import shutil
 
         width = max(20, shutil.get_terminal_size((120, 24)).columns - 1)  # a longer line would wrap, not redraw
         line = f"{head} {el:5.1f} s  {message}"[:width]

@@ -1,5 +1,5 @@
 """The benchmarks run: each scripts/bench_*.py --quick finishes and prints its figures and ratios (a smoke test of
-the scripts, not a timing assertion: speed targets are met in the full benchmarks, README "Benchmarks")."""
+the scripts, not a timing assertion: speed targets are met in the full benchmarks, docs/benchmarks.md)."""
 
 import subprocess
 import sys

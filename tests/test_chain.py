@@ -4,8 +4,10 @@ import numpy as np
 import pytest
 
 import packmj as pm
-from packmj.analytic import AnalyticEngine, forcing_terms
-from packmj.chain import Tissue, integrate, solve_cubic_accel, theta_of
+from packmj.engines.analytic import AnalyticEngine
+from packmj.engines.chain import Tissue, integrate, solve_cubic_accel
+from packmj.model.frames import forcing_terms
+from packmj.model.pack import solve_u_ddot, theta_of
 from tests.conftest import make_pack, multisine_trunk
 
 
@@ -14,7 +16,7 @@ def test_solve_cubic_accel_matches_scalar_solver():
     R, M = rng.normal(0, 100, 200), rng.uniform(1, 20, 200)
     c2, c3 = rng.uniform(0, 0.5, 200), rng.uniform(0, 0.01, 200)
     x = solve_cubic_accel(R, M, c2, c3)
-    ref = [pm.pack.solve_u_ddot(*a) for a in zip(R, M, c2, c3)]
+    ref = [solve_u_ddot(*a) for a in zip(R, M, c2, c3)]
     np.testing.assert_allclose(x, ref, rtol=1e-12, atol=1e-12)
 
 

@@ -8,12 +8,11 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from datafiles import ROOT, VENDORED, gait_file
 
 from packmj.cli import main
-from packmj.inspection import inspect_trial
-from packmj.markermap import MarkerMap
-
-from datafiles import ROOT, VENDORED, gait_file
+from packmj.lab.markermap import MarkerMap
+from packmj.workflows.inspection import inspect_trial
 
 CORPUS = ROOT / "docs" / "corpus.md"
 GRF_15S = "opensim_gait2354_subject01_walk1/subject01_walk1_grf_15s.mot"

@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from packmj.cycles import Cycle, ensemble, find_cycles, format_phases, normalise, phase_summary
 from packmj.errors import PackmjError
-from packmj.events import GaitEvent
+from packmj.lab.cycles import Cycle, ensemble, find_cycles, format_phases, normalise, phase_summary
+from packmj.lab.events import GaitEvent
 
 # phase events in % of the stride (the report line's example)
 TO, OTO, OHS = 60.3, 10.3, 50.0
@@ -173,7 +173,7 @@ def test_ensemble_against_numpy():
 
 
 def test_normaliser_is_the_linear_map_of_normalise():
-    from packmj.cycles import Cycle, normaliser, normalise
+    from packmj.lab.cycles import Cycle, normalise, normaliser
 
     t = np.linspace(0.0, 3.0, 301)
     rng = np.random.default_rng(0)

@@ -5,7 +5,7 @@ import json
 from pathlib import Path
 
 from packmj.cli import main
-from packmj.recording import read_summary
+from packmj.outputs.recording import read_summary
 
 
 def test_demo_writes_its_outputs(tmp_path, capsys):

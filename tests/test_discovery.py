@@ -9,16 +9,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from datafiles import gait_file, shared_file
 
 import packmj as pm
 from packmj.cli import main
-from packmj.discovery import discover_files
-from packmj.effects import CATALOGUE, make_effect
-from packmj.gait import WalkingGait
-from packmj.markermap import load_marker_map
-from packmj.synth import CoreTruth, PackDelayTruth, SynthOptions, gait_source, synthesize, write_synth
-
-from datafiles import gait_file, shared_file
+from packmj.lab.markermap import load_marker_map
+from packmj.model.effects import CATALOGUE, make_effect
+from packmj.model.gait import WalkingGait
+from packmj.workflows.discovery import discover_files
+from packmj.workflows.synth import CoreTruth, PackDelayTruth, SynthOptions, gait_source, synthesize, write_synth
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = pm.default_pack()
@@ -235,7 +234,7 @@ def test_seed_scenario_stiff_rig_tissue_is_discovered(tmp_path):
 def test_paired_p_counts_the_unflipped_pattern():
     """The observed sign pattern belongs to the null: a difference of the same sign in all 12 cycles gives the
     test's floor, 1/4096, never 0, whatever the scale and rounding of the losses."""
-    from packmj.discovery import paired_p
+    from packmj.workflows.discovery_fit import paired_p
 
     rng = np.random.default_rng(0)
     for scale in (1e-9, 1.0, 3e7):

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import packmj as pm
-from packmj.discrepancy import compare_cycles, phase_name
+from packmj.workflows.discrepancy import compare_cycles, phase_name
 
 P = np.linspace(0, 1, 101)
 
@@ -65,11 +65,11 @@ def test_hidden_tissue_compliance_shows_in_the_pack_channels(tmp_path):
     """Virtual lab: truth with soft tissue in series, model without: the slide and F_py differ significantly
     (the slide by the tissue's static sag, ~11 mm, all through the cycle); the same pipeline with a tissue-free
     truth finds nothing in u at 5 %."""
-    from packmj.chain import Tissue
-    from packmj.discrepancy import replay_gaps
-    from packmj.markermap import load_marker_map
-    from packmj.replay import replay
-    from packmj.synth import CoreTruth, SynthOptions, TissueTruth, gait_source, synthesize, write_synth
+    from packmj.engines.chain import Tissue
+    from packmj.lab.markermap import load_marker_map
+    from packmj.workflows.discrepancy import replay_gaps
+    from packmj.workflows.replay import replay
+    from packmj.workflows.synth import CoreTruth, SynthOptions, TissueTruth, gait_source, synthesize, write_synth
 
     truth = pm.default_pack()
     trunk, ev, start = gait_source(n_cycles=8)

@@ -1,20 +1,19 @@
-"""The effect catalogue in both engines: MuJoCo (effect joints, drive law) vs the analytic twin (packmj.chain),
+"""The effect catalogue in both engines: MuJoCo (effect joints, drive law) vs the analytic twin (packmj.engines.chain),
 each checked against closed forms (frequency responses, static equilibria, the friction law) and for RK4 order."""
 
 from dataclasses import replace
 
 import numpy as np
 import pytest
+from conftest import make_pack, multisine_trunk
 
 import packmj as pm
-from packmj.analytic import AnalyticEngine, static_state
-from packmj.chain import EFX, FL_LATERAL, FL_ROLL, FL_TISSUE, efx_of, integrate_effects, kinematic_rows
 from packmj.cli import main
-from packmj.effects import CATALOGUE, make_effect
-from packmj.engine import MujocoEngine, model_xml
-from packmj.pack import load_pack, pack_to_toml
-
-from conftest import make_pack, multisine_trunk
+from packmj.engines.analytic import AnalyticEngine
+from packmj.engines.chain import integrate_effects, kinematic_rows
+from packmj.engines.mujoco import MujocoEngine, model_xml
+from packmj.model.effects import CATALOGUE, EFX, FL_LATERAL, FL_ROLL, FL_TISSUE, efx_of, make_effect
+from packmj.model.pack import load_pack, pack_to_toml, static_state
 
 E = make_effect
 TISSUE = E("tissue_compliance", {"k_N_per_m": 9000.0, "c_Ns_per_m": 250.0, "mass_kg": 1.5})
@@ -221,8 +220,8 @@ def test_rk4_order_with_effect_dof(effects):
 
 @pytest.mark.parametrize("engine", ["mujoco", "analytic"])
 def test_steady_state_with_effects(engine):
-    from packmj.gait import WalkingGait, walking_trunk_motion
-    from packmj.simulate import as_cycle, steady_state
+    from packmj.engines.simulate import as_cycle, steady_state
+    from packmj.model.gait import WalkingGait, walking_trunk_motion
 
     pack = with_effects(pm.default_pack(), (TISSUE, LATERAL, FRICTION, PRELOAD, ROLL))
     tr = walking_trunk_motion(WalkingGait(), n_cycles=1, sample_rate_hz=200.0)

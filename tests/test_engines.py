@@ -2,13 +2,13 @@
 
 import numpy as np
 import pytest
-
-import packmj as pm
-from packmj.analytic import AnalyticEngine, gravity_pack, gravity_pack_zxz, pack_outputs
-from packmj.engine import MujocoEngine
+from conftest import make_pack, multisine_trunk
 from scipy.spatial.transform import Rotation
 
-from conftest import make_pack, multisine_trunk
+import packmj as pm
+from packmj.engines.analytic import AnalyticEngine, pack_outputs
+from packmj.engines.mujoco import MujocoEngine
+from packmj.model.frames import gravity_pack, gravity_pack_zxz
 
 CHANNELS = ("u_m", "u_dot_mps", "u_ddot_mps2", "Fp_N", "Mp_Nm", "Fpack_N", "Mpack_Nm",
             "Fp_y_elastic_N", "Fp_y_damping_N", "Fp_y_inertial_N")

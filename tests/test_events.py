@@ -5,8 +5,14 @@ import pytest
 from scipy.signal import find_peaks
 
 from packmj.errors import PackmjError
-from packmj.events import (GaitEvent, describe_events, events_from_forces, events_kinematic, merge_events,
-                           sort_events)
+from packmj.lab.events import (
+    GaitEvent,
+    describe_events,
+    events_from_forces,
+    events_kinematic,
+    merge_events,
+    sort_events,
+)
 
 RATE_HZ = 1000.0
 DT = 1.0 / RATE_HZ

@@ -6,13 +6,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from datafiles import shared_file
 
 import packmj as pm
-from packmj.figures import condition_text, paper_figures
-from packmj.markermap import load_marker_map
-from packmj.replay import replay
-
-from datafiles import shared_file
+from packmj.lab.markermap import load_marker_map
+from packmj.outputs.figures import paper_figures
+from packmj.workflows.replay import condition_text, replay
 
 ROOT = Path(__file__).resolve().parents[1]
 #: Every test here replays the 15 s treadmill trial, whose TRC is only in ../shared.

@@ -7,18 +7,31 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from datafiles import gait_file, shared_file
 
 import packmj as pm
-from packmj.chain import PARAM_NAMES, Tissue, theta_of
 from packmj.cli import main
-from packmj.identify import (gait_series, identify_gait, identify_rig_harmonic, identify_rig_time_domain,
-                             simulate_gait)
-from packmj.markermap import load_marker_map
-from packmj.rig import RigData, RigSetup, read_rig_data, simulate_rig, write_rig_data
-from packmj.synth import CoreTruth, SynthOptions, TissueTruth, gait_source, steady_start, synthesize, write_synth
-from packmj.trial import load_trial
-
-from datafiles import gait_file, shared_file
+from packmj.engines.chain import Tissue
+from packmj.lab.markermap import load_marker_map
+from packmj.lab.trial import load_trial
+from packmj.model.pack import PARAM_NAMES, theta_of
+from packmj.workflows.identify import (
+    gait_series,
+    identify_gait,
+    identify_rig_harmonic,
+    identify_rig_time_domain,
+    simulate_gait,
+)
+from packmj.workflows.rig import RigData, RigSetup, read_rig_data, simulate_rig, write_rig_data
+from packmj.workflows.synth import (
+    CoreTruth,
+    SynthOptions,
+    TissueTruth,
+    gait_source,
+    steady_start,
+    synthesize,
+    write_synth,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 TRUTH = pm.default_pack()
@@ -221,7 +234,7 @@ def test_seed_scenario_stiff_rig_misses_the_tissue(tmp_path):
     carries more of the high stride harmonics than the measured one: over k = 4-8 (3-6.5 Hz) the summed
     amplitude is > 1.25x the measured (measured 1.36x; k = 6 alone 1.86x) and the 2nd is smaller; with the
     tissue-free truth the same pipeline gives 0.9-1.1x."""
-    from packmj.replay import replay
+    from packmj.workflows.replay import replay
 
     fit = identify_rig_harmonic(simulate_rig(TRUTH, setup=RigSetup(noise=0.01, seed=2)))
     src = load_trial(w1("subject01_walk1_15s.trc"),
@@ -300,7 +313,7 @@ def test_a_law_absorbing_a_missing_preload_is_called_implausible(tmp_path, capsy
     coupling c1 of most of the pack's mass. identify says that is implausible, and the report's verdict is red."""
     from dataclasses import replace as _replace
 
-    from packmj.effects import make_effect
+    from packmj.model.effects import make_effect
 
     truth = _replace(pm.default_pack(), effects=(make_effect("strap_preload", {"F0_N": 25.0}),))
     _, p = _trial(tmp_path, 4, 1.6, 2.0, truth=CoreTruth(truth), n_cycles=8)

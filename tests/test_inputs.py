@@ -5,11 +5,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from datafiles import shared_file
 
 import packmj as pm
 from packmj.cli import main
-
-from datafiles import shared_file
+from packmj.model.pack import pack_from_dict
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -195,7 +195,7 @@ def test_bad_step_size(files, capsys, dt):
 
 def test_pack_toml_round_trip():
     p = pm.default_pack()
-    q = pm.pack.pack_from_dict(__import__("tomllib").loads(pm.pack_to_toml(p)))
+    q = pack_from_dict(__import__("tomllib").loads(pm.pack_to_toml(p)))
     assert p == q
 
 
@@ -208,7 +208,7 @@ def test_api_refuses_bad_parameters_too():
 
 
 def test_non_finite_results_name_column_and_sample():
-    from packmj.response import check_finite
+    from packmj.model.response import check_finite
 
     check_finite({"u_m": np.zeros(4), "Fp_N": np.zeros((4, 3))}, "engine")
     with pytest.raises(pm.PackmjError, match="Fp_N is not finite at sample 2"):
@@ -251,7 +251,7 @@ def test_replay_opensim_output_never_overwrites_its_grf_input(files, capsys):
 
 def test_same_named_trials_get_distinct_outputs(tmp_path):
     """Two trials called trial.c3d (two folders): two OpenSim load pairs and two recording entities."""
-    from packmj.recording import read_summary
+    from packmj.outputs.recording import read_summary
 
     for d, seed in (("a", "1"), ("b", "2")):
         assert main(["synth", "--pack", str(ROOT / "models" / "default_pack.toml"), "--out", str(tmp_path / d),

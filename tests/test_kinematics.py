@@ -5,10 +5,10 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import packmj as pm
-from packmj.kinematics import (axis_vector, body_motion, continuous_quat_wxyz, detect_lab_axes, lab_to_paper,
-                               lowpass, thorax_frame)
-from packmj.measured import fit_rigid, measure_pack
-from packmj.synth import STANDARD_THORAX_FROM_IJ_M, box_corners_m
+from packmj.lab.kinematics import axis_vector, body_motion, detect_lab_axes, lab_to_paper, lowpass, thorax_frame
+from packmj.lab.measured import fit_rigid, measure_pack
+from packmj.model.frames import continuous_quat_wxyz
+from packmj.workflows.synth import STANDARD_THORAX_FROM_IJ_M, box_corners_m
 from tests.conftest import make_pack
 
 

@@ -1,17 +1,15 @@
-"""Label matching as gait labs write labels (packmj.labels), the landmark sets and lab axes found from what a file
-has (packmj.markermap, packmj.kinematics), and the walking check."""
+"""Label matching as gait labs write labels (packmj.lab.labels), the landmark sets and lab axes found from what a file
+has (packmj.lab.markermap, packmj.lab.kinematics), and the walking check."""
 
 import numpy as np
 import pytest
+from datafiles import gait_file
 from scipy.spatial.transform import Rotation
 
 import packmj as pm
-from packmj.kinematics import (STEP_VERTICAL_RMS_M, detect_lab_axes, lab_to_paper, thorax_frame,
-                               walking_evidence)
-from packmj.labels import SYNONYMS, label_index, normalise, subject_of
-from packmj.markermap import MarkerMap, marker_map_from_dict, resolve
-
-from datafiles import gait_file
+from packmj.lab.kinematics import STEP_VERTICAL_RMS_M, detect_lab_axes, lab_to_paper, thorax_frame, walking_evidence
+from packmj.lab.labels import SYNONYMS, label_index, normalise, subject_of
+from packmj.lab.markermap import MarkerMap, marker_map_from_dict, resolve
 
 BTS = ("c7", "r should", "l should", "sacrum", "r asis", "r bar 1", "r knee 1", "RATT", "r heel", "r met", "l asis",
        "l heel", "l met")
@@ -91,7 +89,7 @@ def test_other_protocols_feet_and_shoulders():
 
 
 def test_a_map_may_switch_the_filter_off():
-    assert marker_map_from_dict({"processing": {"cutoff_hz": 0}}).cutoff_hz == 0.0  # README: 0 = no filter
+    assert marker_map_from_dict({"processing": {"cutoff_hz": 0}}).cutoff_hz == 0.0  # docs/formats.md#marker-map: 0 = no filter
 
 
 def test_plug_in_gait_upper_body_and_pelvis_groups():
@@ -146,7 +144,7 @@ def test_lab_axes_from_the_thorax_alone(up, fwd):
 def test_davis_frame_y_axis_against_the_plug_in_gait_thorax():
     """The stated expected error of the davis set (markermap docstring): on the opensim-core C3Ds the sacrum (mid-
     PSIS) -> C7 axis leans 2-3 deg forward of the Plug-in-Gait thorax's y axis; the sternum axis 15 deg back."""
-    from packmj.mocap import read_c3d
+    from packmj.lab.c3d import read_c3d
 
     for name, lo, hi in (("walking2", 1.5, 2.7), ("walking5", 2.0, 3.4), ("test_walking", 2.2, 3.8)):
         raw = read_c3d(gait_file(f"opensim_core_walking_c3d/{name}.c3d"))
@@ -211,9 +209,9 @@ def test_subject_prefixed_virtual_lab_trial_replays_as_the_plain_one(tmp_path, c
     from dataclasses import replace
 
     from packmj.cli import main
-    from packmj.mocap import read_c3d, write_c3d
-    from packmj.pack import load_pack
-    from packmj.trial import load_trial
+    from packmj.lab.c3d import read_c3d, write_c3d
+    from packmj.lab.trial import load_trial
+    from packmj.model.pack import load_pack
 
     lab = tmp_path / "lab"
     assert main(["synth", "--pack", "models/default_pack.toml", "--out", str(lab), "--cycles", "3",

@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import packmj as pm
-from packmj.pack import solve_u_ddot
+from packmj.model.pack import solve_u_ddot
 
 pos = st.floats(0.0, 1e5, allow_nan=False)
 x = st.floats(-50.0, 50.0, allow_nan=False)

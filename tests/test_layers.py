@@ -146,6 +146,15 @@ def test_the_layer_checks_can_fail():
                                    "packmj.model.pack (model) imports packmj.workflows.replay (workflows)"]
 
 
+def code_lines(f: ast.FunctionDef) -> int:
+    """Lines of a function from its ``def`` to its end, its docstring not counted (documentation is welcome)."""
+    n = f.end_lineno - f.lineno + 1
+    if f.body and isinstance(f.body[0], ast.Expr) and isinstance(getattr(f.body[0], "value", None), ast.Constant) \
+            and isinstance(f.body[0].value.value, str):
+        n -= f.body[0].end_lineno - f.body[0].lineno + 1
+    return n
+
+
 def _functions(tree):
     for node in ast.walk(tree):
         if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
@@ -158,6 +167,12 @@ def test_sizes_a_reader_can_hold(mod):
     path = PKG.parent / (mod.replace(".", "/") + ("/__init__.py" if mod in PACKAGES else ".py"))
     n_lines = len(path.read_text(encoding="utf-8").splitlines())
     assert n_lines <= MAX_MODULE_LINES, f"{mod}: {n_lines} lines (limit {MAX_MODULE_LINES}): split it at a seam"
-    long = [f"{f.name} ({f.end_lineno - f.lineno + 1} lines)" for f in _functions(tree)
-            if f.end_lineno - f.lineno + 1 > MAX_FUNCTION_LINES and (mod, f.name) not in PARSER_TABLES]
+    long = [f"{f.name} ({code_lines(f)} lines)" for f in _functions(tree)
+            if code_lines(f) > MAX_FUNCTION_LINES and (mod, f.name) not in PARSER_TABLES]
     assert not long, f"{mod}: functions over {MAX_FUNCTION_LINES} lines: {', '.join(long)}"
+
+
+def test_code_lines_leave_out_only_the_docstring():
+    f = ast.parse('def f(x):\n    """One.\n\n    Two.\n    """\n    y = x\n    return y\n').body[0]
+    g = ast.parse("def g(x):\n    y = x  # no docstring\n    return y\n").body[0]
+    assert (code_lines(f), code_lines(g)) == (3, 3)

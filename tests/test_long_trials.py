@@ -15,8 +15,9 @@ import pandas as pd
 import pytest
 
 from packmj.cli import main as cli_main
-from packmj.events import GaitEvent
-from packmj.mocap import MarkerTrial, read_c3d, write_c3d
+from packmj.lab.c3d import read_c3d, write_c3d
+from packmj.lab.events import GaitEvent
+from packmj.lab.mocap import MarkerTrial
 
 RATE = 100.0
 #: EVENT TIMES are float32 seconds within the minute: ~4 microseconds at 60 s.
@@ -207,7 +208,7 @@ def test_synth_300_cycles_writes_a_c3d_that_ezc3d_reads_and_replay_replays(tmp_p
 def test_30_minute_synth_reads_back_exactly_and_replays(tmp_path):
     """30 min of walking at 100 Hz (~180,000 frames, ~7200 events), from the command line as a user would."""
     from packmj.cli import main
-    from packmj.events import GaitEvent
+    from packmj.lab.events import GaitEvent
 
     cycles = 1800  # 1.0 s strides at 1.6 m/s: 30 min, ~180,000 frames at 100 Hz
     out = tmp_path / "lab"

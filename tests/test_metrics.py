@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from packmj.errors import PackmjError
-from packmj.metrics import _wrap, compare, harmonics
+from packmj.workflows.metrics import _wrap, compare, harmonics
 
 P = np.arange(101.0)  # % of the stride
 

@@ -1,4 +1,4 @@
-"""packmj.mocap: the real trials (golden facts from their SOURCE.md) and one synthetic file per lab trap."""
+"""packmj.lab.mocap: the real trials (golden facts from their SOURCE.md) and one synthetic file per lab trap."""
 
 import hashlib
 from dataclasses import replace
@@ -7,13 +7,15 @@ from pathlib import Path
 import ezc3d
 import numpy as np
 import pytest
+from datafiles import gait_file, shared_file
 
 from packmj.errors import PackmjError
-from packmj.events import GaitEvent
-from packmj.mocap import (ForcePlate, MarkerTrial, read_c3d, read_grf_mot, read_trc, read_trial, usable_window,
-                          write_c3d)
-
-from datafiles import gait_file, shared_file
+from packmj.lab.c3d import read_c3d, write_c3d
+from packmj.lab.events import GaitEvent
+from packmj.lab.grf import read_grf_mot
+from packmj.lab.mocap import ForcePlate, MarkerTrial, usable_window
+from packmj.lab.trc import read_trc
+from packmj.lab.trial import read_trial
 
 # Paths relative to ../shared/data/gait (datafiles.py): the C3Ds and a 4 s excerpt of the GRF are vendored in
 # tests/data; the TRCs and the full 15 s GRF are only in ../shared (tests marked shared).

@@ -4,7 +4,7 @@ import mujoco
 import numpy as np
 
 import packmj as pm
-from packmj.engine import MujocoEngine, build_model
+from packmj.engines.mujoco import MujocoEngine, build_model
 
 
 def test_model_names_and_values(pack3d):

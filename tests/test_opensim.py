@@ -6,15 +6,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from datafiles import gait_file, shared_file
 
 import packmj as pm
 from packmj.cli import main
-from packmj.kinematics import lab_to_paper
-from packmj.markermap import load_marker_map
-from packmj.opensim import COLUMNS, ground_from_lab, pack_load
-from packmj.replay import replay
-
-from datafiles import gait_file, shared_file
+from packmj.lab.kinematics import lab_to_paper
+from packmj.lab.markermap import load_marker_map
+from packmj.lab.opensim import COLUMNS, ground_from_lab, pack_load
+from packmj.workflows.replay import replay
 
 ROOT = Path(__file__).resolve().parents[1]
 

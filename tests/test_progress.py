@@ -1,10 +1,9 @@
 """Progress: a bar on a terminal, nothing in CI / pipes / with --quiet, the line cleared at the end."""
 
 import io
+from pathlib import Path
 
 import pytest
-
-from pathlib import Path
 
 from packmj.progress import Progress
 
@@ -57,9 +56,9 @@ def test_steady_state_search_reports_every_cycle():
     """The steady-state search calls progress once per cycle map evaluation (shooting) or cycle (paper), with the
     residual it reached; the last one is below the tolerance."""
     import packmj as pm
-    from packmj.gait import WalkingGait, walking_trunk_motion
-    from packmj.simulate import steady_state
-    from packmj.steady import STEADY_TOL
+    from packmj.engines.simulate import steady_state
+    from packmj.engines.steady import STEADY_TOL
+    from packmj.model.gait import WalkingGait, walking_trunk_motion
 
     cycle = walking_trunk_motion(WalkingGait(), n_cycles=1, periodic=True)
     for method in ("shooting", "paper"):

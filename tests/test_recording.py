@@ -9,15 +9,15 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from datafiles import gait_file, shared_file
 from scipy.spatial.transform import Rotation
 
 import packmj as pm
 from packmj.cli import main
-from packmj.recording import quat_xyzw, quat_wxyz_of_matrix, read_summary
-from packmj.replay import CHANNELS, N_POINTS
-from packmj.synth import CoreTruth, SynthOptions, gait_source, synthesize, write_synth
-
-from datafiles import gait_file, shared_file
+from packmj.model.response import CHANNELS
+from packmj.outputs.recording import quat_wxyz_of_matrix, quat_xyzw, read_summary
+from packmj.workflows.replay import N_POINTS
+from packmj.workflows.synth import CoreTruth, SynthOptions, gait_source, synthesize, write_synth
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -94,7 +94,7 @@ def test_recording_entities_and_sample_counts(lab):
 def test_recording_values_round_trip(lab):
     """Series equal timeseries.csv / cycles.csv; the trunk's pose is the trial's (quaternion order checked through
     the rotation it gives); the pack sits at d + u along y_t; the arrows are the forces at the stated scale."""
-    from packmj.recording import FORCE_SCALE_M_PER_N
+    from packmj.outputs.recording import FORCE_SCALE_M_PER_N
 
     paths, out, rrd = lab
     ts, cy = pd.read_csv(out / "timeseries.csv"), pd.read_csv(out / "cycles.csv")
@@ -126,8 +126,8 @@ def test_model_markers_follow_the_measured_ones_and_the_arrows_sit_where_stated(
     """The stated model is the truth: the model's markers (rigid thorax; the pack file's markers on the simulated
     pack) lie on the measured ones within the noise and the simulation's u error; the measured pack's recorded pose
     gives the measured u; the reaction arrow starts on the trunk box's back face and is F_pack."""
-    from packmj.engine import visual_boxes
-    from packmj.recording import FORCE_SCALE_M_PER_N
+    from packmj.engines.mujoco import visual_boxes
+    from packmj.outputs.recording import FORCE_SCALE_M_PER_N
 
     paths, out, rrd = lab
     ts = pd.read_csv(out / "timeseries.csv")
@@ -158,13 +158,12 @@ def test_model_markers_follow_the_measured_ones_and_the_arrows_sit_where_stated(
 def test_hidden_markers_keep_their_labels(tmp_path):
     """Pack markers unseen for longer than a fillable gap are left out of their samples: the remaining points keep
     their own labels (a label per point, not one list for every sample)."""
-    from packmj.markermap import load_marker_map
-    from packmj.recording import write_recording
-    from packmj.replay import replay
-
     from dataclasses import replace
 
-    from packmj.mocap import read_c3d, write_c3d
+    from packmj.lab.c3d import read_c3d, write_c3d
+    from packmj.lab.markermap import load_marker_map
+    from packmj.outputs.recording import write_recording
+    from packmj.workflows.replay import replay
 
     trunk, events, start = gait_source(n_cycles=6)
     st = synthesize(trunk, events, CoreTruth(pm.default_pack()), SynthOptions(noise_m=0.5e-3, seed=5),
@@ -193,10 +192,10 @@ def test_recorded_pack_pose_with_lateral_slide_and_roll_is_mujocos(tmp_path):
     body (xipos relative to the trunk, the engine's r_pack_m) and a rotation by phi about x_t."""
     from dataclasses import replace
 
-    from packmj.effects import make_effect
-    from packmj.markermap import load_marker_map
-    from packmj.recording import write_recording
-    from packmj.replay import replay
+    from packmj.lab.markermap import load_marker_map
+    from packmj.model.effects import make_effect
+    from packmj.outputs.recording import write_recording
+    from packmj.workflows.replay import replay
 
     trunk, events, start = gait_source(n_cycles=6)
     st = synthesize(trunk, events, CoreTruth(pm.default_pack()), SynthOptions(noise_m=0.5e-3, seed=6),

@@ -7,14 +7,14 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from datafiles import gait_file, shared_file
 
 import packmj as pm
 from packmj.cli import main
-from packmj.markermap import load_marker_map
-from packmj.replay import CHANNELS, cycles_frame, replay, summary_dict, timeseries_frame
-from packmj.synth import CoreTruth, SynthOptions, gait_source, synthesize, write_synth
-
-from datafiles import gait_file, shared_file
+from packmj.lab.markermap import load_marker_map
+from packmj.model.response import CHANNELS
+from packmj.workflows.replay import cycles_frame, replay, summary_dict, timeseries_frame
+from packmj.workflows.synth import CoreTruth, SynthOptions, gait_source, synthesize, write_synth
 
 ROOT = Path(__file__).resolve().parents[1]
 MAP_PIG = ROOT / "examples" / "markers_plugin_gait.toml"
@@ -171,7 +171,7 @@ def test_round_trip_with_noise_and_gaps(tmp_path):
     assert _rms((r.meas.Fp_N[:, 1] - truth["Fp_y_N"])[i]) < 12.0
     assert _rms((r.sim.u_m - truth["u_m"])[i]) < 1e-3
     # truth cycle means, from the truth table on the same cycles
-    from packmj import cycles as cyc
+    from packmj.lab import cycles as cyc
 
     curves = np.array([cyc.normalise(truth["time_s"].to_numpy(), truth["Fp_y_N"].to_numpy(), c) for c in r.cycles])
     meas = np.array([cyc.normalise(r.trial.time_s, r.meas.Fp_N[:, 1], c) for c in r.cycles])
@@ -230,8 +230,8 @@ def test_cli_synth_from_a_real_trial(tmp_path, capsys):
     truth = pd.read_csv(out / "truth.csv")
     assert _rms((r.meas.u_m - truth["u_m"])[20:-20]) < 1e-3
     # the truth starts at the periodic steady state of the source's first left stride, at its heel strike
-    from packmj.synth import steady_start
-    from packmj.trial import load_trial
+    from packmj.lab.trial import load_trial
+    from packmj.workflows.synth import steady_start
 
     src = load_trial(w1("subject01_walk1_15s.trc"), load_marker_map(MAP_OS), grf=w1("subject01_walk1_grf_15s.mot"))
     start, x0 = steady_start(pm.default_pack(), src.trunk, list(src.events))
@@ -304,7 +304,7 @@ def test_cli_replay_bad_input(tmp_path, capsys, case):
 
 def test_long_gap_in_a_real_trial_is_refused_with_its_frame_range(tmp_path, capsys):
     """A trunk marker blanked for 0.2 s inside the analysed span: refused, naming marker and frames."""
-    from packmj.mocap import read_c3d, write_c3d
+    from packmj.lab.c3d import read_c3d, write_c3d
 
     mt = read_c3d(c3d("walking2.c3d"))
     xyz = mt.xyz_m.copy()
@@ -326,7 +326,7 @@ def test_a_pack_marker_hidden_for_a_while_leaves_the_pose_to_the_others(tmp_path
     markers, u stays within 1 mm of the truth, and the trial is not cut short."""
     from dataclasses import replace
 
-    from packmj.mocap import read_c3d, write_c3d
+    from packmj.lab.c3d import read_c3d, write_c3d
 
     trunk, events, start = gait_source(n_cycles=4)
     st = synthesize(trunk, events, CoreTruth(_truth_pack()), SynthOptions(seed=2), record_from_s=start)

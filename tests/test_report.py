@@ -9,17 +9,15 @@ import re
 from dataclasses import replace
 from pathlib import Path
 
+import chromium
 import numpy as np
 import pytest
+from datafiles import gait_file
 
 import packmj as pm
 from packmj.cli import main
-from packmj.effects import make_effect
-from packmj.synth import CoreTruth, SynthOptions, gait_source, synthesize, write_synth
-
-import chromium
-
-from datafiles import gait_file
+from packmj.model.effects import make_effect
+from packmj.workflows.synth import CoreTruth, SynthOptions, gait_source, synthesize, write_synth
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -66,8 +64,9 @@ def images(text: str) -> list[bytes]:
 
 
 def test_report_is_self_contained_with_its_figures(folders, capsys):
-    import matplotlib.image as mpimg
     import io
+
+    import matplotlib.image as mpimg
 
     text = report_of(folders["bad"], capsys)
     assert not re.findall(r"(?:src|href)\s*=\s*['\"](?!data:)", text)      # nothing loaded from elsewhere
@@ -128,8 +127,9 @@ def test_report_renders_in_headless_chromium(folders, capsys, tmp_path):
     assert len(page["images"]) == 3 and all(c and w > 400 and h > 400 for c, w, h in page["images"])
     assert page["verdicts"] and page["verdicts"][0].startswith("The model does not agree")
     assert page["rows"] > 20 and page["fetched"] == []
-    import matplotlib.image as mpimg
     import io
+
+    import matplotlib.image as mpimg
 
     shot = mpimg.imread(io.BytesIO(png), format="png")[..., :3]
     red = np.all(np.abs(shot - np.array([214, 39, 40]) / 255) < 0.12, axis=-1).sum()

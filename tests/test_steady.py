@@ -2,11 +2,10 @@
 
 import numpy as np
 import pytest
+from conftest import multisine_trunk
 
 import packmj as pm
-from packmj.steady import monodromy
-
-from conftest import multisine_trunk
+from packmj.engines.steady import monodromy
 
 
 @pytest.fixture(scope="module")
@@ -60,7 +59,7 @@ def test_periodic_trunk_closes(cycle):
 
 
 def test_undamped_suspension_never_settles(pack3d, cycle):
-    from packmj.steady import steady_state_paper
+    from packmj.engines.steady import steady_state_paper
 
     undamped = pack3d.with_suspension(b=(0.0, 0.0, 0.0))
     with pytest.raises(pm.PackmjError, match="not periodic after 5 cycles"):

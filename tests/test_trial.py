@@ -5,12 +5,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from datafiles import gait_file
 
 import packmj as pm
-from packmj.markermap import MarkerMap, load_marker_map, marker_map_from_dict, resolve
-from packmj.trial import SAME_EVENT_S, load_trial, unloaded_offset_N
-
-from datafiles import gait_file
+from packmj.lab.markermap import MarkerMap, load_marker_map, marker_map_from_dict, resolve
+from packmj.lab.trial import SAME_EVENT_S, load_trial, unloaded_offset_N
 
 ROOT = Path(__file__).resolve().parents[1]
 MAP_PIG = ROOT / "examples" / "markers_plugin_gait.toml"
@@ -124,7 +123,7 @@ def test_lab_axes_from_the_map_override_detection_and_are_checked():
 
 def test_units_override_is_applied(tmp_path):
     """A C3D whose header says mm but holds metres is refused; [lab] units = "m" replays it unchanged."""
-    from packmj.mocap import read_c3d, write_c3d
+    from packmj.lab.c3d import read_c3d, write_c3d
 
     mt = read_c3d(c3d("walking2.c3d"))
     bad = tmp_path / "wrong_units.c3d"

@@ -1,0 +1,161 @@
+"""Periodic steady state of the pack for one gait cycle repeated.
+
+Two methods, both on any engine (``run(u0, u_dot0) -> PackResponse`` over exactly one cycle):
+
+- ``paper``: the paper's method. Integrate from u = u_dot = 0, cycle after cycle, until the state at the start and
+  the end of a cycle agree within ``tol`` (1e-6 in the paper; max-norm over (u in m, u_dot in m/s)).
+- ``shooting``: Newton on the cycle map P(x0) - x0 = 0. The Jacobian dP/dx0 is the monodromy matrix of the
+  variational equation of the corrected eq. (8) linearised along the cycle just simulated (from that cycle's
+  own samples, a product of 2x2 matrix exponentials; no extra engine cycles). Starts from the static sag under the mean
+  load. Converges quadratically: typically 2-3 cycles.
+
+Both stop on the same test: a simulated cycle whose end state equals its start state within ``tol``; that cycle
+is the periodic solution returned.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import expm
+
+from packmj.errors import PackmjError
+from packmj.model.effects import state_size
+from packmj.model.frames import forcing_terms, gravity_pack
+from packmj.model.pack import Pack, static_state
+from packmj.model.response import PackResponse
+from packmj.model.trunk import TrunkMotion
+
+#: The paper's steady-state tolerance on the cycle start/end state.
+STEADY_TOL = 1e-6
+
+
+@dataclass(frozen=True)
+class SteadyState:
+    """Periodic solution over one cycle and how it was found."""
+
+    response: PackResponse  # the cycle whose end state equals its start state within tol
+    x0: tuple[float, ...]  # (u_m, u_dot_mps[, effect DOF]) at the cycle start (engine state)
+    cycles: int  # engine cycles simulated, the last one included
+    residual: float  # max |P(x0) - x0| of the returned cycle
+    method: str
+    history: tuple[float, ...]  # residual of every cycle simulated
+
+    def max_state_difference(self, other: "SteadyState") -> float:
+        """max |x0 - other.x0| over (u_m, u_dot_mps): how well two steady-state solutions agree."""
+        return _state_distance(self.x0, other.x0)
+
+
+def _state_distance(x, y) -> float:
+    """Max-norm distance of two pack states (u_m, u_dot_mps[, the effect DOF's q, q_dot])."""
+    return float(np.max(np.abs(np.asarray(x, float) - np.asarray(y, float))))
+
+
+def _residual(resp: PackResponse, x0) -> float:
+    return _state_distance(resp.final_state, x0)
+
+
+def _finish(resp, x0, cycles, res, method, hist) -> SteadyState:
+    resp.info.update(steady_state_method=method, steady_state_cycles=cycles, steady_state_residual=res)
+    return SteadyState(resp, tuple(float(v) for v in x0), cycles, res, method, tuple(hist))
+
+
+def steady_state_paper(engine, *, tol: float = STEADY_TOL, max_cycles: int = 500, progress=None) -> SteadyState:
+    """The paper's method: from rest, repeat the cycle until its start and end states agree within tol.
+    ``progress(message)``, if given, is called after every cycle."""
+
+    x = (0.0,) * state_size(engine.pack.effects)
+    hist = []
+    for k in range(1, max_cycles + 1):
+        resp = engine.run(*x)
+        res = _residual(resp, x)
+        hist.append(res)
+        if progress:
+            progress(f"cycle {k}, residual {res:.2g}")
+        if res < tol:
+            return _finish(resp, x, k, res, "paper", hist)
+        x = resp.final_state
+    raise PackmjError(f"steady state (paper method): not periodic after {max_cycles} cycles "
+                      f"(last residual {hist[-1]:.3g}, tolerance {tol:g}); is the suspension damped (b1 > 0)?")
+
+
+def monodromy(pack: Pack, trunk: TrunkMotion, resp: PackResponse) -> np.ndarray:
+    """d(x_end)/d(x_start) for x = (u, u_dot), linearising the corrected eq. (8) along ``resp``. (2, 2)."""
+    s, m = pack.suspension, pack.mass_kg
+    a1, a2, a3 = s.a
+    b1, b2, b3 = s.b
+    c1, c2, c3 = s.c
+    _, kw = forcing_terms(pack, trunk.samples)
+    u, ud, udd = resp.u_m, resp.u_dot_mps, resp.u_ddot_mps2
+    ku = a1 + 2 * a2 * np.abs(u) + 3 * a3 * u * u - m * kw  # d/du of F_pe(u) - m kw u
+    kd = b1 + 2 * b2 * np.abs(ud) + 3 * b3 * ud * ud  # d/du_dot of F_pd
+    gi = m + c1 + 2 * c2 * np.abs(udd) + 3 * c3 * udd * udd  # d/du_ddot of (m u_ddot + F_pi)
+    # Product of per-interval transition matrices expm(A dt), A = [[0, 1], [-p, -q]] at interval midpoints:
+    # second order in dt, ample for a Newton Jacobian, and cheap next to one engine cycle.
+    gi2 = gi[1:] + gi[:-1]
+    p = (ku[1:] + ku[:-1]) / gi2
+    q = (kd[1:] + kd[:-1]) / gi2
+    A = np.zeros((len(p), 2, 2))
+    A[:, 0, 1] = 1.0
+    A[:, 1, 0], A[:, 1, 1] = -p, -q
+    Phi = np.eye(2)
+    for E in expm(A * trunk.dt_s):
+        Phi = E @ Phi
+    return Phi
+
+
+def steady_state_shooting(engine, *, tol: float = STEADY_TOL, max_cycles: int = 30, progress=None) -> SteadyState:
+    """Newton shooting on the cycle map with the monodromy Jacobian; see the module docstring. A pack with
+    effects uses a forward-difference Jacobian instead (one extra cycle per state component), from the static
+    state under the cycle's mean gravity and trunk acceleration."""
+    pack, trunk = engine.pack, engine.trunk
+    if not pack.effects:
+        A0, _ = forcing_terms(pack, trunk.samples)
+        A0 = A0[:-1]  # one period: the last sample repeats the first
+        x = np.array([pack.static_sag_m(-float(np.mean(A0))), 0.0])  # static sag under the mean load
+        return _newton(engine, x, lambda x, resp, F: (monodromy(pack, trunk, resp) - np.eye(2), 0),
+                       tol=tol, max_cycles=max_cycles, hint="is the suspension damped (b1 > 0)?", progress=progress)
+
+    ks = trunk.samples
+    g_eff = np.mean(gravity_pack(ks.R_trunk_to_world)[:-1] - ks.acc_trunk_mps2[:-1], axis=0)
+    x = np.array(static_state(pack, g_eff))
+    n = len(x)
+    scale = np.where(np.arange(n) % 2 == 0, 1e-6, 1e-5)  # m for positions, m/s for velocities
+
+    def fd_jacobian(x, resp, F):
+        J = np.empty((n, n))
+        for i in range(n):
+            dx = np.zeros(n)
+            dx[i] = scale[i]
+            J[:, i] = (np.array(engine.run(*(x + dx)).final_state) - (x + dx) - F) / scale[i]
+        return J, n
+
+    return _newton(engine, x, fd_jacobian, tol=tol, max_cycles=max(max_cycles, 8 * (n + 1)),
+                   hint="is every effect damped?", progress=progress)
+
+
+def _newton(engine, x, jacobian, *, tol: float, max_cycles: int, hint: str, progress=None) -> SteadyState:
+    """Newton on P(x) - x = 0 from x; jacobian(x, resp, F) -> (dF/dx, engine cycles it cost). A step that
+    raises the residual is halved back towards the best point. Counts every engine cycle against max_cycles.
+    ``progress(message)``, if given, is called after every Newton iterate's cycle."""
+    hist, cycles, best = [], 0, None
+    while cycles < max_cycles:
+        resp = engine.run(*x)
+        cycles += 1
+        F = np.array(resp.final_state) - x
+        res = float(np.max(np.abs(F)))
+        hist.append(res)
+        if progress:
+            progress(f"Newton iterate {len(hist)}, residual {res:.2g} ({cycles} cycles)")
+        if res < tol:
+            return _finish(resp, x, cycles, res, "shooting", hist)
+        if best is not None and res > best[0]:
+            x = best[1] + 0.5 * (x - best[1])  # Newton overshot: halve the step back towards the best point
+            continue
+        best = (res, x.copy())
+        J, cost = jacobian(x, resp, F)
+        cycles += cost
+        x = x - np.linalg.solve(J, F)
+    raise PackmjError(f"steady state (shooting): no periodic solution after {cycles} cycles "
+                      f"(last residual {hist[-1]:.3g}, tolerance {tol:g}); {hint}")

@@ -1,0 +1,1 @@
+"""What the workflows' results become for a reader: paper-style figures, the rerun recording, the HTML report."""
