@@ -16,9 +16,8 @@ import time
 import mujoco
 
 import packmj as pm
-from packmj.engine import MujocoEngine, build_model
-from packmj.steady import steady_state_paper, steady_state_shooting
-
+from packmj.engines.mujoco import MujocoEngine, build_model
+from packmj.engines.steady import steady_state_paper, steady_state_shooting
 
 REPEAT_SCALE = 1  # 0: every timing once (--quick)
 

@@ -13,11 +13,11 @@ from dataclasses import replace
 from pathlib import Path
 
 import packmj as pm
-from packmj.discovery import discover_files, write_discovery
-from packmj.effects import make_effect
-from packmj.gait import WalkingGait
-from packmj.markermap import load_marker_map
-from packmj.synth import CoreTruth, SynthOptions, gait_source, synthesize, write_synth
+from packmj.lab.markermap import load_marker_map
+from packmj.model.effects import make_effect
+from packmj.model.gait import WalkingGait
+from packmj.workflows.discovery import discover_files, write_discovery
+from packmj.workflows.synth import CoreTruth, SynthOptions, gait_source, synthesize, write_synth
 
 TARGET_S = 120.0
 N_TRIALS, N_CYCLES = 6, 10

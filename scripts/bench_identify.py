@@ -13,11 +13,11 @@ import time
 from pathlib import Path
 
 import packmj as pm
-from packmj.identify import gait_series, identify_gait, identify_rig_harmonic, identify_rig_time_domain
-from packmj.markermap import load_marker_map
-from packmj.rig import RigSetup, simulate_rig
-from packmj.synth import CoreTruth, SynthOptions, gait_source, synthesize, write_synth
-from packmj.trial import load_trial
+from packmj.lab.markermap import load_marker_map
+from packmj.lab.trial import load_trial
+from packmj.workflows.identify import gait_series, identify_gait, identify_rig_harmonic, identify_rig_time_domain
+from packmj.workflows.rig import RigSetup, simulate_rig
+from packmj.workflows.synth import CoreTruth, SynthOptions, gait_source, synthesize, write_synth
 
 TARGET_S = 10.0
 

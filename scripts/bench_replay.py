@@ -13,10 +13,10 @@ import time
 from pathlib import Path
 
 import packmj as pm
-from packmj.markermap import load_marker_map
-from packmj.replay import ensemble, replay_trial, write_replay
-from packmj.synth import CoreTruth, SynthOptions, gait_source, synthesize, write_synth
-from packmj.trial import load_trial
+from packmj.lab.markermap import load_marker_map
+from packmj.lab.trial import load_trial
+from packmj.workflows.replay import ensemble, replay_trial, write_replay
+from packmj.workflows.synth import CoreTruth, SynthOptions, gait_source, synthesize, write_synth
 
 ROOT = Path(__file__).resolve().parents[1]
 W1 = ROOT.parent / "shared" / "data" / "gait" / "opensim_gait2354_subject01_walk1"
@@ -48,9 +48,9 @@ def bench(label, path, pack, mm, grf=None, repeats=3):
 
 def bench_visual(res, replay_s: float) -> None:
     """The visual outputs of one replay: rerun recording (--rrd), paper figures (--figures), the HTML report."""
-    from packmj.figures import paper_figures
-    from packmj.recording import write_recording
-    from packmj.report import write_report
+    from packmj.outputs.figures import paper_figures
+    from packmj.outputs.recording import write_recording
+    from packmj.outputs.report import write_report
 
     with tempfile.TemporaryDirectory() as d:
         write_replay(res, d)

@@ -23,15 +23,15 @@ from dataclasses import replace
 from pathlib import Path
 
 import packmj as pm
-from packmj.discovery import discover_files, write_discovery
-from packmj.figures import paper_figures
-from packmj.effects import make_effect
-from packmj.identify import identify_rig_harmonic
-from packmj.markermap import load_marker_map
-from packmj.replay import replay
-from packmj.rig import RigSetup, simulate_rig
-from packmj.synth import CoreTruth, SynthOptions, steady_start, synthesize, write_synth
-from packmj.trial import load_trial
+from packmj.lab.markermap import load_marker_map
+from packmj.lab.trial import load_trial
+from packmj.model.effects import make_effect
+from packmj.outputs.figures import paper_figures
+from packmj.workflows.discovery import discover_files, write_discovery
+from packmj.workflows.identify import identify_rig_harmonic
+from packmj.workflows.replay import replay
+from packmj.workflows.rig import RigSetup, simulate_rig
+from packmj.workflows.synth import CoreTruth, SynthOptions, steady_start, synthesize, write_synth
 
 ROOT = Path(__file__).resolve().parents[1]
 W1 = ROOT.parent / "shared" / "data" / "gait" / "opensim_gait2354_subject01_walk1"

@@ -3,7 +3,7 @@
 Ren, Jones & Howard (2013) identified a1..c3 on a test rig and found "an additional harmonic" in the simulated
 longitudinal pack force that the measurement did not show; they blamed the rig's mannequin, too stiff for
 human soft tissue. Here: the truth in vivo has soft tissue (10 kN/m, 300 N s/m, 1 kg contact) in series with the
-suspension (packmj.synth.TissueTruth), driven by the real treadmill trunk motion of the shared OpenSim trial.
+suspension (packmj.workflows.synth.TissueTruth), driven by the real treadmill trunk motion of the shared OpenSim trial.
 
 1. rig without tissue (stiff mannequin), 1 % noise -> identify (harmonic balance) -> replay the in-vivo trial;
 2. rig whose mannequin carries the same tissue (the paper's neoprene cover) -> identify -> replay;
@@ -20,13 +20,13 @@ from dataclasses import replace
 from pathlib import Path
 
 import packmj as pm
-from packmj.chain import Tissue
-from packmj.identify import identify_rig_harmonic
-from packmj.markermap import load_marker_map
-from packmj.replay import replay
-from packmj.rig import RigSetup, simulate_rig
-from packmj.synth import CoreTruth, SynthOptions, TissueTruth, steady_start, synthesize, write_synth
-from packmj.trial import load_trial
+from packmj.engines.chain import Tissue
+from packmj.lab.markermap import load_marker_map
+from packmj.lab.trial import load_trial
+from packmj.workflows.identify import identify_rig_harmonic
+from packmj.workflows.replay import replay
+from packmj.workflows.rig import RigSetup, simulate_rig
+from packmj.workflows.synth import CoreTruth, SynthOptions, TissueTruth, steady_start, synthesize, write_synth
 
 ROOT = Path(__file__).resolve().parents[1]
 W1 = ROOT.parent / "shared" / "data" / "gait" / "opensim_gait2354_subject01_walk1"
