@@ -8,7 +8,7 @@ from scipy.spatial.transform import Rotation
 import packmj as pm
 from packmj.engines.analytic import AnalyticEngine, pack_outputs
 from packmj.engines.mujoco import MujocoEngine
-from packmj.model.frames import gravity_pack, gravity_pack_zxz
+from packmj.model.frames import gravity_pack
 
 CHANNELS = ("u_m", "u_dot_mps", "u_ddot_mps2", "Fp_N", "Mp_Nm", "Fpack_N", "Mpack_Nm",
             "Fp_y_elastic_N", "Fp_y_damping_N", "Fp_y_inertial_N")
@@ -26,6 +26,18 @@ def rel_err_columns(a, b):
 @pytest.fixture(scope="module")
 def both(pack3d, trunk3d):
     return MujocoEngine(pack3d, trunk3d).run(), AnalyticEngine(pack3d, trunk3d).run()
+
+
+def gravity_pack_zxz(psi, theta, phi, g_mps2: float = pm.G_MPS2) -> np.ndarray:
+    """Gravity in pack axes from ZXZ Euler angles, R = Rz(psi) Rx(theta) Rz(phi): eq. (5) with (5b) corrected (an
+    independent form of packmj.model.frames.gravity_pack, which takes R^T g from the rotation matrix)."""
+    sps, cps = np.sin(psi), np.cos(psi)
+    sth, cth = np.sin(theta), np.cos(theta)
+    sph, cph = np.sin(phi), np.cos(phi)
+    gx = -g_mps2 * (sps * cph + cps * cth * sph)
+    gy = -g_mps2 * (-sps * sph + cps * cth * cph)  # the print has +sin(psi) sin(phi)
+    gz = -g_mps2 * (-cps * sth)
+    return np.stack([gx, gy, gz], axis=-1)
 
 
 def test_mujoco_matches_analytic_every_column(both):

@@ -10,7 +10,6 @@ from packmj.lab.events import (
     describe_events,
     events_from_forces,
     events_kinematic,
-    merge_events,
     sort_events,
 )
 
@@ -260,7 +259,7 @@ def test_kinematic_errors():
 def test_merge_sort_describe():
     a = [GaitEvent(1.0, "left", "heel_strike", "grf"), GaitEvent(0.5, "right", "toe_off", "grf")]
     b = [GaitEvent(1.0, "left", "heel_strike", "grf"), GaitEvent(0.7, "left", "toe_off", "kinematic")]
-    m = merge_events(a, b)
+    m = sort_events(set(a + b))  # exact duplicates dropped, sorted by time
     assert [e.time_s for e in m] == [0.5, 0.7, 1.0]
     assert sort_events(a)[0].time_s == 0.5
     d = describe_events(m)

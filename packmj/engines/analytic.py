@@ -5,8 +5,8 @@ Written from the derivation in docs/model.md#equations, with the print's slips c
 - (6)/(8): the suspension force on the pack is F_py = -(F_pe + F_pd + F_pi).
 - (2d): Coriolis 2 w x (u_dot e_y), not "2 w x u_dot/u".
 - (5b)/(8): gravity's y component in pack axes is -g(-sin psi sin phi + cos psi cos theta cos phi); computed
-  here as R^T g from the rotation matrix (``gravity_pack``); the ZXZ form ``gravity_pack_zxz`` is kept only as
-  a cross-check.
+  here as R^T g from the rotation matrix (``gravity_pack``); the ZXZ form is a cross-check in
+  tests/test_engines.py.
 - (10): M_pack = r x (-F_p) - M_p with r = d + u e_y the pack CoM relative to the trunk CoM.
 
 Equation of motion along y_t (eq. 8, corrected), with A0 and kw from the trunk motion:

@@ -7,7 +7,7 @@ newtons. Arrays are time-first.
   rises through a threshold, toe off where it falls through it (crossing times linearly interpolated between the
   two samples that bracket the threshold). The foot is given (``side``) or inferred from heel markers.
 - :func:`events_kinematic`: Zeni et al. 2008 (Gait & Posture 27:710) from heel, toe and pelvis markers.
-- :func:`merge_events`, :func:`sort_events`, :func:`describe_events`: bookkeeping.
+- :func:`sort_events`, :func:`describe_events`: bookkeeping.
 """
 
 from __future__ import annotations
@@ -323,15 +323,6 @@ def check_events(events, name: str = "events") -> list[GaitEvent]:
 def sort_events(events) -> list[GaitEvent]:
     """Events sorted by time (ties: side, kind, source)."""
     return sorted(check_events(events), key=lambda e: (e.time_s, e.side, e.kind, e.source))
-
-
-def merge_events(*event_lists) -> list[GaitEvent]:
-    """Concatenate event lists, drop exact duplicates, sort by time. Near-coincident events from different
-    sources are all kept (choose one source per side and kind upstream if that matters)."""
-    merged: list[GaitEvent] = []
-    for lst in event_lists:
-        merged += check_events(lst)
-    return sort_events(set(merged))
 
 
 def describe_events(events) -> str:

@@ -16,17 +16,6 @@ def gravity_pack(R_trunk_to_world: np.ndarray, g_mps2: float = G_MPS2) -> np.nda
     return -g_mps2 * R_trunk_to_world[:, 1, :]
 
 
-def gravity_pack_zxz(psi, theta, phi, g_mps2: float = G_MPS2) -> np.ndarray:
-    """Gravity in pack axes from ZXZ Euler angles, R = Rz(psi) Rx(theta) Rz(phi): eq. (5) with (5b) corrected."""
-    sps, cps = np.sin(psi), np.cos(psi)
-    sth, cth = np.sin(theta), np.cos(theta)
-    sph, cph = np.sin(phi), np.cos(phi)
-    gx = -g_mps2 * (sps * cph + cps * cth * sph)
-    gy = -g_mps2 * (-sps * sph + cps * cth * cph)  # the print has +sin(psi) sin(phi)
-    gz = -g_mps2 * (-cps * sth)
-    return np.stack([gx, gy, gz], axis=-1)
-
-
 def pack_acceleration(a_t, w, al, d, u, ud, udd) -> np.ndarray:
     """Pack CoM acceleration in pack axes, eq. (3a)-(3c) (corrected (2d)). Inputs time-first, trunk axes."""
     ax_, ay_, az_ = a_t.T
