@@ -118,3 +118,12 @@ def measure_pack(pack: Pack, trunk: TrunkMotion, marker_world_m: np.ndarray, lab
     tau = trunk.time_s - trunk.t0_s
     return MeasuredPack(time_s=trunk.time_s, u_m=u, u_dot_mps=sp(tau, 1), u_ddot_mps2=sp(tau, 2), Fp_N=Fp,
                         Mp_Nm=Mp, Fpack_N=Fpack, Mpack_Nm=Mpack, r_m=r, tilt_rad=tilt, fit_rms_m=rms, roll_rad=roll, pack_motion=pm)
+
+
+def measure_trial_pack(trial, pack: Pack, *, needed_by: str) -> MeasuredPack:
+    """The measured pack (eq. 11) of a loaded trial (packmj.lab.trial.Trial); a trial without pack markers is a
+    PackmjError saying that ``needed_by`` (e.g. "discovery") needs them."""
+    if not trial.has_pack_markers:
+        raise PackmjError(f"{trial.path}: no pack markers: {needed_by} needs measured pack motion (markers on the "
+                          "pack, listed in the pack file's [pack.markers]); this trial can only be simulated")
+    return measure_pack(pack, trial.trunk, trial.pack_markers_m(), trial.pack_labels, where=str(trial.path))

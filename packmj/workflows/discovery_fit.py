@@ -17,7 +17,7 @@ from packmj.engines.chain import EffectRun, integrate_effects, kinematic_rows
 from packmj.errors import PackmjError
 from packmj.lab import cycles as cyc
 from packmj.lab.kinematics import lowpass
-from packmj.lab.measured import measure_pack
+from packmj.lab.measured import measure_trial_pack
 from packmj.model.effects import CATALOGUE, efx_of, flags_of, make_effect
 from packmj.model.frames import gravity_pack, roll_swing
 from packmj.model.pack import Pack, theta_of
@@ -175,10 +175,7 @@ class DTrial:
 def prepare(trial, pack: Pack, *, cycle_side: str = "left") -> DTrial:
     """A loaded trial (packmj.lab.trial) with pack markers -> DTrial."""
 
-    if not trial.has_pack_markers:
-        raise PackmjError(f"{trial.path}: no pack markers: discovery needs measured pack motion (markers on the "
-                          "pack, listed in the pack file's [pack.markers]); this trial can only be simulated")
-    meas = measure_pack(pack, trial.trunk, trial.pack_markers_m(), trial.pack_labels, where=str(trial.path))
+    meas = measure_trial_pack(trial, pack, needed_by="discovery")
     tr = trial.trunk
     n_sub, h, tau_half = half_step_grid(tr, FIT_DT_MAX_S)
 

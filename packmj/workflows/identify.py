@@ -46,7 +46,7 @@ from packmj.engines.chain import integrate
 from packmj.errors import PackmjError
 from packmj.files import check_not_inputs, json_safe, write_all_atomic
 from packmj.lab.cycles import find_cycles
-from packmj.lab.measured import measure_pack
+from packmj.lab.measured import measure_trial_pack
 from packmj.model.frames import forcing_terms
 from packmj.model.pack import G_MPS2, PARAM_NAMES, PARAM_UNITS, Pack, Suspension, pack_to_toml, theta_of
 from packmj.workflows.rig import MAX_ACCEL_G, RigData, RigSetup, simulate_rig
@@ -681,10 +681,7 @@ class GaitSeries:
 def gait_series(trial, pack: Pack) -> GaitSeries:
     """Forcing (eq. 8, from the measured trunk) and measured u, F_py (eq. 11) of a trial with pack markers."""
 
-    if not trial.has_pack_markers:
-        raise PackmjError(f"{trial.path}: no pack markers: gait identification needs the measured pack motion "
-                          "(the pack file's [pack.markers] in the trial)")
-    meas = measure_pack(pack, trial.trunk, trial.pack_markers_m(), trial.pack_labels, where=str(trial.path))
+    meas = measure_trial_pack(trial, pack, needed_by="gait identification")
     tr = trial.trunk
     n_sub, h, tau_half = half_step_grid(tr, GAIT_DT_MAX_S)
     A0, kw = forcing_terms(pack, tr.evaluate_since_start(tau_half))
