@@ -1,9 +1,11 @@
 """Benchmark: identification of the 9 suspension parameters from 12 rig runs (target <= 10 s on 2 cores).
 
 Prints the wall time of rig simulation (12 runs in one batch), harmonic-balance identification (with and
-without the extra-run recommendation), time-domain least squares (12 runs x 10 parameter sets per Jacobian in
+without the extra-run recommendation), its scaling with the number of runs (noise-free, 48 runs against 12:
+target ratio <= 4.4, 48 runs <= 1 s), time-domain least squares (12 runs x 10 parameter sets per Jacobian in
 one batch), and the gait fit of two 8-stride virtual-lab trials, with the ratios to the target.
-Run: python scripts/bench_identify.py [--quick]   (--quick: one repeat, 4-stride gait trials: a smoke run)
+Run: python scripts/bench_identify.py [--quick]   (--quick: one repeat, 4-stride gait trials, 24 runs instead of
+48 for the scaling: a smoke run)
 """
 
 from __future__ import annotations
@@ -12,15 +14,19 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 import packmj as pm
 from packmj.identify import gait_series, identify_gait, identify_rig_harmonic, identify_rig_time_domain
 from packmj.markermap import load_marker_map
-from packmj.rig import RigSetup, simulate_rig
+from packmj.rig import RigSetup, default_runs, simulate_rig
 from packmj.synth import CoreTruth, SynthOptions, gait_source, synthesize, write_synth
 from packmj.trial import load_trial
 
 TARGET_S = 10.0
-
+#: Scaling targets of the harmonic identification (issue 13, part 7): time(48 runs) / time(12 runs), and 48 runs.
+TARGET_SCALING_RATIO = 4.4
+TARGET_48_RUNS_S = 1.0
 
 REPEATS = 3
 
@@ -35,6 +41,25 @@ def best_of(fn, n=None):
     return best, out
 
 
+def grid_runs(n_runs: int) -> list[tuple[float, float]]:
+    """n_runs rig runs made as the default 12 are (``default_runs``: two amplitudes per frequency, the large one
+    capped at 0.8 g) at n_runs / 2 frequencies from 0.5 Hz in steps of 6 Hz / (n_runs / 2): 24 runs at 0.5-6 Hz
+    by 0.5 Hz, 48 runs at 0.5-6.25 Hz by 0.25 Hz (both include the default frequencies)."""
+    n_f = n_runs // 2
+    return default_runs(tuple(float(f) for f in 0.5 + (6.0 / n_f) * np.arange(n_f)))
+
+
+def scaling(pack, t_12_s: float, n_runs: int) -> None:
+    """Print the noise-free harmonic identification's time for n_runs grid runs and its ratio to 12 runs."""
+    many = simulate_rig(pack, grid_runs(n_runs))
+    t_n, fit = best_of(lambda: identify_rig_harmonic(many))
+    ratio = t_n / t_12_s
+    print(f"harmonic balance, noise-free, {n_runs} runs ({len(fit.poorly_determined)} poorly determined): "
+          f"{t_n:.2f} s; /target = {t_n / TARGET_48_RUNS_S:.2f}" + ("" if n_runs == 48 else " (target for 48 runs)"))
+    print(f"harmonic balance scaling: {n_runs}-run / 12-run time ratio = {ratio:.2f} (runs ratio {n_runs / 12:g}); "
+          f"/target = {ratio / (TARGET_SCALING_RATIO * n_runs / 48):.2f}")
+
+
 def main():
     import argparse
 
@@ -42,13 +67,14 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="one repeat, short gait trials (a smoke run)")
     quick = ap.parse_args().quick
-    REPEATS, strides = (1, 4) if quick else (3, 8)
+    REPEATS, strides, n_many = (1, 4, 24) if quick else (3, 8, 48)
     pack = pm.default_pack()
     t_sim, clean = best_of(lambda: simulate_rig(pack))
     noisy = simulate_rig(pack, setup=RigSetup(noise=0.01, seed=1))
     print(f"rig simulation, 12 runs (4 recorded periods each, 500 Hz): {t_sim:.3f} s")
     t_hb, hb = best_of(lambda: identify_rig_harmonic(clean))
     print(f"harmonic balance, noise-free (nothing poorly determined): {t_hb:.2f} s; /target = {t_hb / TARGET_S:.2f}")
+    scaling(pack, t_hb, n_many)
     t_hbn, hbn = best_of(lambda: identify_rig_harmonic(noisy))
     print(f"harmonic balance, 1 % noise, with the extra-run recommendation ({len(hbn.poorly_determined)} poorly "
           f"determined): {t_hbn:.2f} s; /target = {t_hbn / TARGET_S:.2f}")
