@@ -35,6 +35,7 @@ import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+import scipy.fft
 import scipy.linalg
 from scipy.optimize import least_squares, lsq_linear
 
@@ -58,6 +59,9 @@ K_MAX = 30
 HARMONIC_SNR = 4.0
 #: Phase points per period for the harmonic-balance projection.
 N_PHASE = 512
+#: A record is fitted by its FFT (whole periods, uniform samples) when the highest harmonic's phase at every sample
+#: is within this of an exactly whole-period uniform grid's, rad (the times' rounding: ~1e-12 rad); else by lstsq.
+WHOLE_PERIOD_PHASE_TOL_RAD = 1e-10
 
 
 def regressors(u, ud, udd) -> np.ndarray:
@@ -69,10 +73,70 @@ def regressors(u, ud, udd) -> np.ndarray:
 
 
 def _harmonic_basis(t, w, K):
+    """Columns [1, cos(w t), sin(w t), ..., cos(K w t), sin(K w t)] at the times t (s), w in rad/s: (len(t), 2K+1)."""
     cols = [np.ones_like(t)]
     for k in range(1, K + 1):
         cols += [np.cos(k * w * t), np.sin(k * w * t)]
     return np.stack(cols, axis=-1)
+
+
+def _whole_periods(t, f_hz: float, K: int) -> int:
+    """P when the sample times t (s) are uniform and span exactly P whole periods of f_hz (N samples, N dt = P / f:
+    the last sample one interval before the period's end), else 0. Exactly: the phase of harmonic K at every
+    sample is within WHOLE_PERIOD_PHASE_TOL_RAD of that grid's, and K P < N / 2 (no harmonic aliases onto another)."""
+    n = len(t)
+    if n < 2:
+        return 0
+    p = round(n * f_hz * (t[-1] - t[0]) / (n - 1))
+    if p < 1 or 2 * K * p >= n:
+        return 0
+    grid_s = t[0] + np.arange(n) * (p / (n * f_hz))
+    return p if K * 2 * math.pi * f_hz * float(np.max(np.abs(t - grid_s))) <= WHOLE_PERIOD_PHASE_TOL_RAD else 0
+
+
+def _fourier_fit(t, y, f_hz: float, K: int):
+    """Least-squares Fourier series of samples y at times t, harmonics 0..K of f_hz.
+
+    Over whole periods sampled uniformly (``_whole_periods``) the basis columns are orthogonal, so the
+    least-squares coefficients are the projections, read off the record's FFT at the bins that are multiples of
+    the number of periods; otherwise (e.g. 667 samples of a 3 Hz run at 500 Hz: 4.002 periods) the dense least
+    squares over the same samples.
+
+    Parameters
+    ----------
+    t : (N,) array
+        Sample times, s.
+    y : (N,) or (N, M) array
+        Samples (M channels in columns).
+    f_hz : float
+        Fundamental frequency, Hz.
+    K : int
+        Highest harmonic.
+
+    Returns
+    -------
+    coef : (2K+1,) or (2K+1, M) array
+        [c0, a1, b1, ..., aK, bK]: y ~ c0 + sum_k a_k cos(2 pi k f t) + b_k sin(2 pi k f t).
+    fitted : array shaped like y
+        The series at the sample times (y minus the fit's residual).
+    """
+    P = _whole_periods(t, f_hz, K)
+    if not P:
+        X = _harmonic_basis(t, 2 * math.pi * f_hz, K)
+        coef = scipy.linalg.lstsq(X, y, lapack_driver="gelsy")[0]
+        return coef, X @ coef
+    n = len(t)
+    spec = scipy.fft.rfft(y, axis=0)
+    bins = P * np.arange(1, K + 1)
+    kept = np.zeros_like(spec)
+    kept[0], kept[bins] = spec[0], spec[bins]
+    fitted = scipy.fft.irfft(kept, n=n, axis=0)
+    # a_k - i b_k = (2 / N) Y[k P] exp(-i k w t0): the FFT's phase is relative to the first sample
+    rot = np.exp(-1j * 2 * math.pi * f_hz * t[0] * np.arange(1, K + 1))
+    cplx = (2.0 / n) * spec[bins] * (rot if spec.ndim == 1 else rot[:, None])
+    coef = np.empty((2 * K + 1,) + spec.shape[1:])
+    coef[0], coef[1::2], coef[2::2] = spec[0].real / n, cplx.real, -cplx.imag
+    return coef, fitted
 
 
 @dataclass(frozen=True)
@@ -131,61 +195,88 @@ def _noise_sd(x: np.ndarray) -> float:
 
 
 def rig_series(data: RigData, *, k_max: int = K_MAX) -> list[RunSeries]:
-    """Fourier series of every run; refuses non-periodic runs (the two halves of the record disagree)."""
-    out = []
-    name = data.source
-    for rid, f, A, g in data.runs():
-        t = g["time_s"].to_numpy()
-        ap = g["acc_pack_mps2"].to_numpy()
-        am = g["acc_mannequin_mps2"].to_numpy()
-        fs = 1.0 / np.mean(np.diff(t))
-        K = int(max(1, min(k_max, math.floor(0.45 * fs / f))))
-        w = 2 * math.pi * f
-        X = _harmonic_basis(t, w, K)
-        cp, cm = scipy.linalg.lstsq(X, np.column_stack([ap, am]), lapack_driver="gelsy")[0].T
-        res_p = ap - X @ cp
-        res_m = am - X @ cm
-        dof = max(1, len(t) - X.shape[1])
-        sp = float(np.sqrt(np.sum(res_p ** 2) / dof))
-        sm = float(np.sqrt(np.sum(res_m ** 2) / dof))
-        # periodicity: fundamental of the pack accelerometer in each half of the record
-        half = len(t) // 2
-        amp = []
-        for sl in (slice(0, half), slice(half, None)):
-            c = scipy.linalg.lstsq(X[sl, :3], ap[sl], lapack_driver="gelsy")[0]
-            amp.append(np.hypot(c[1], c[2]))
-        per = (t[-1] - t[0]) * f
-        se = sp * math.sqrt(2.0 / max(half, 1)) * 3.0
-        # a decaying transient: successive periods differ more at the start than at the end of the record
-        T = 1.0 / f
-        n_per = int(np.floor((t[-1] - t[0]) * f + 1e-6))
-        if n_per >= 3:
-            ph = t[0] + np.linspace(0.0, T, 64, endpoint=False)
-            d_first = np.interp(ph + T, t, ap) - np.interp(ph, t, ap)
-            d_last = np.interp(ph + (n_per - 1) * T - 1e-9, t, ap) - np.interp(ph + (n_per - 2) * T, t, ap)
-            r_first, r_last = float(np.sqrt(np.mean(d_first ** 2))), float(np.sqrt(np.mean(d_last ** 2)))
-            floor = 3.0 * math.sqrt(2.0) * _noise_sd(ap) + 1e-6 * float(np.std(ap))
-            if r_first > 2.0 * r_last + floor:
-                raise PackmjError(f"{name}: run {rid} ({f:g} Hz): not periodic: successive periods differ by "
-                                  f"{r_first:.3g} m/s^2 RMS at the start of the record and {r_last:.3g} at its end "
-                                  "(a decaying transient); record the steady state only")
-        if abs(amp[0] - amp[1]) > 0.02 * max(amp) + se or per < 1.9:
-            raise PackmjError(f"{name}: run {rid} ({f:g} Hz): not periodic: the pack acceleration's fundamental is "
-                              f"{amp[0]:.3g} m/s^2 in the first half of the record and {amp[1]:.3g} in the second; "
-                              "record the steady state (whole periods after the transient)")
-        crel = cp - cm
-        sig_c = math.sqrt(sp ** 2 + sm ** 2) * math.sqrt(2.0 / len(t))
-        amps = np.hypot(crel[1::2], crel[2::2])
-        amps_p = np.hypot(cp[1::2], cp[2::2])
-        floor = HARMONIC_SNR * sig_c
-        keep = (amps > floor) | (amps_p > HARMONIC_SNR * sp * math.sqrt(2.0 / len(t)))
-        if sig_c == 0.0:
-            keep = amps > 1e-12 * max(amps.max(), 1e-300)
-        keep[0] = True
-        out.append(RunSeries(run=rid, f_hz=f, amp_m=A, K=K, acc_pack=cp, acc_rel=crel, sigma_acc_pack=sp,
-                             keep=keep, n_samples=len(t), t=t, acc_pack_samples=ap, acc_mannequin_samples=am,
-                             sigma_acc_mannequin=sm))
-    return out
+    """Fourier series of every run of the rig data, with its noise SD and the harmonics above the noise floor.
+
+    Each run's two accelerometers are fitted by least squares with harmonics 0..K of the run's frequency,
+    K = min(k_max, floor(0.45 f_s / f)), over all its samples (``_fourier_fit``: the FFT when the record is whole
+    periods, else dense least squares).
+
+    Parameters
+    ----------
+    data : RigData
+        The rig measurements (every run in steady state, recorded over whole periods).
+    k_max : int
+        Most harmonics per run.
+
+    Returns
+    -------
+    list of RunSeries
+        One per run, in file order.
+
+    Raises
+    ------
+    PackmjError
+        A run is not periodic: a decaying transient, the two halves of the record disagree, or fewer than 1.9
+        periods.
+    """
+    return [_run_series(data.source, rid, f, A, g, k_max) for rid, f, A, g in data.runs()]
+
+
+def _run_series(name: str, rid, f: float, A: float, g, k_max: int) -> RunSeries:
+    """RunSeries of one run (``rig_series``): g the run's rows of the rig data."""
+    t = g["time_s"].to_numpy()
+    ap = g["acc_pack_mps2"].to_numpy()
+    am = g["acc_mannequin_mps2"].to_numpy()
+    fs = 1.0 / np.mean(np.diff(t))
+    K = int(max(1, min(k_max, math.floor(0.45 * fs / f))))
+    coef, fitted = _fourier_fit(t, np.column_stack([ap, am]), f, K)
+    cp, cm = coef.T
+    res_p = ap - fitted[:, 0]
+    res_m = am - fitted[:, 1]
+    dof = max(1, len(t) - (2 * K + 1))
+    sp = float(np.sqrt(np.sum(res_p ** 2) / dof))
+    sm = float(np.sqrt(np.sum(res_m ** 2) / dof))
+    _check_periodic(name, rid, f, t, ap, sp)
+    crel = cp - cm
+    sig_c = math.sqrt(sp ** 2 + sm ** 2) * math.sqrt(2.0 / len(t))
+    amps = np.hypot(crel[1::2], crel[2::2])
+    amps_p = np.hypot(cp[1::2], cp[2::2])
+    floor = HARMONIC_SNR * sig_c
+    keep = (amps > floor) | (amps_p > HARMONIC_SNR * sp * math.sqrt(2.0 / len(t)))
+    if sig_c == 0.0:
+        keep = amps > 1e-12 * max(amps.max(), 1e-300)
+    keep[0] = True
+    return RunSeries(run=rid, f_hz=f, amp_m=A, K=K, acc_pack=cp, acc_rel=crel, sigma_acc_pack=sp, keep=keep,
+                     n_samples=len(t), t=t, acc_pack_samples=ap, acc_mannequin_samples=am, sigma_acc_mannequin=sm)
+
+
+def _check_periodic(name: str, rid, f: float, t, ap, sp: float) -> None:
+    """Refuse a run whose pack acceleration ap(t) is not periodic (sp: its harmonic fit's residual SD)."""
+    # periodicity: fundamental of the pack accelerometer in each half of the record
+    half = len(t) // 2
+    amp = []
+    for sl in (slice(0, half), slice(half, None)):
+        c = _fourier_fit(t[sl], ap[sl], f, 1)[0]
+        amp.append(np.hypot(c[1], c[2]))
+    per = (t[-1] - t[0]) * f
+    se = sp * math.sqrt(2.0 / max(half, 1)) * 3.0
+    # a decaying transient: successive periods differ more at the start than at the end of the record
+    T = 1.0 / f
+    n_per = int(np.floor((t[-1] - t[0]) * f + 1e-6))
+    if n_per >= 3:
+        ph = t[0] + np.linspace(0.0, T, 64, endpoint=False)
+        d_first = np.interp(ph + T, t, ap) - np.interp(ph, t, ap)
+        d_last = np.interp(ph + (n_per - 1) * T - 1e-9, t, ap) - np.interp(ph + (n_per - 2) * T, t, ap)
+        r_first, r_last = float(np.sqrt(np.mean(d_first ** 2))), float(np.sqrt(np.mean(d_last ** 2)))
+        floor = 3.0 * math.sqrt(2.0) * _noise_sd(ap) + 1e-6 * float(np.std(ap))
+        if r_first > 2.0 * r_last + floor:
+            raise PackmjError(f"{name}: run {rid} ({f:g} Hz): not periodic: successive periods differ by "
+                              f"{r_first:.3g} m/s^2 RMS at the start of the record and {r_last:.3g} at its end "
+                              "(a decaying transient); record the steady state only")
+    if abs(amp[0] - amp[1]) > 0.02 * max(amp) + se or per < 1.9:
+        raise PackmjError(f"{name}: run {rid} ({f:g} Hz): not periodic: the pack acceleration's fundamental is "
+                          f"{amp[0]:.3g} m/s^2 in the first half of the record and {amp[1]:.3g} in the second; "
+                          "record the steady state (whole periods after the transient)")
 
 
 # ------------------------------------------------------------------------------------------- results

@@ -7,8 +7,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+import scipy.linalg
 
 import packmj as pm
+from packmj import identify
 from packmj.chain import PARAM_NAMES, Tissue, theta_of
 from packmj.cli import main
 from packmj.identify import (gait_series, identify_gait, identify_rig_harmonic, identify_rig_time_domain,
@@ -117,6 +119,50 @@ def test_noisy_rig_determined_within_10_percent_and_the_rest_flagged(rig_noisy):
             F1, F2 = 11.5 * (g1["acc_pack_mps2"].to_numpy() + 9.81), 11.5 * (g2["acc_pack_mps2"].to_numpy() + 9.81)
             assert np.sqrt(np.mean((F1 - F2) ** 2)) / np.ptp(F2) < 0.02, rid
         assert fit.diagnosis["recommended_runs"]  # poorly determined ones come with suggested extra runs
+
+
+def _dense_fourier_fit(t, y, f_hz, K):
+    """The harmonic fit as it was before the FFT (issue 13, part 7), kept here as the reference: dense least
+    squares over every sample with the basis [1, cos(k w t), sin(k w t)], k = 1..K."""
+    w = 2 * np.pi * f_hz
+    cols = [np.ones_like(t)]
+    for k in range(1, K + 1):
+        cols += [np.cos(k * w * t), np.sin(k * w * t)]
+    X = np.stack(cols, axis=-1)
+    coef = scipy.linalg.lstsq(X, y, lapack_driver="gelsy")[0]
+    return coef, X @ coef
+
+
+@pytest.mark.parametrize("noise, periods, t0_s", [(0.01, 4, 0.0), (0.0, 4, 0.0), (0.01, 3, 12.345)])
+def test_fft_harmonic_fit_equals_the_dense_least_squares(monkeypatch, noise, periods, t0_s):
+    """The rig's harmonic fit by the FFT of whole periods gives today's dense least-squares estimates within
+    1e-6: per run the coefficients of both accelerometers (relative to the run's largest), the noise SDs and the
+    kept harmonics, and the identified parameters, SDs and offsets. The 1, 2 and 4 Hz records are whole periods
+    at 500 Hz (the FFT), the 3.5 Hz one is not (e.g. 572 samples, 4.004 periods: dense least squares); with 3
+    periods the halves of the records (the periodicity check) are not whole periods either; records that do not
+    start at t = 0 (t0_s) have their coefficients' phases referred to t = 0 as before."""
+    runs = [(1.0, 0.02), (2.0, 0.02), (2.0, 0.008), (3.5, 0.01), (4.0, 0.008)]
+    data = simulate_rig(TRUTH, runs, RigSetup(noise=noise, seed=3, record_periods=periods))
+    data = replace(data, frame=data.frame.assign(time_s=data.frame["time_s"] + t0_s))
+    ts = [(g["time_s"].to_numpy(), f) for _, f, _, g in data.runs()]
+    assert [identify._whole_periods(t, f, 30) for t, f in ts] == [periods] * 3 + [0, periods]
+    half_whole = [identify._whole_periods(t[: len(t) // 2], f, 1) for t, f in ts]
+    assert half_whole == ([periods // 2] * 3 + [0, periods // 2] if periods % 2 == 0 else [0] * 5)
+    new_series, new_fit = identify.rig_series(data), identify_rig_harmonic(data)
+    monkeypatch.setattr(identify, "_fourier_fit", _dense_fourier_fit)
+    old_series, old_fit = identify.rig_series(data), identify_rig_harmonic(data)
+    for new, old in zip(new_series, old_series, strict=True):
+        assert new.K == old.K == 30 and np.array_equal(new.keep, old.keep), new.run
+        for a, b in ((new.acc_pack, old.acc_pack), (new.acc_rel, old.acc_rel)):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-6 * np.max(np.abs(b)), err_msg=str(new.run))
+        noise_sd = max(old.sigma_acc_pack, old.sigma_acc_mannequin)
+        np.testing.assert_allclose([new.sigma_acc_pack, new.sigma_acc_mannequin],
+                                   [old.sigma_acc_pack, old.sigma_acc_mannequin], rtol=1e-6, atol=1e-6 * noise_sd)
+    np.testing.assert_allclose(new_fit.theta, old_fit.theta, rtol=1e-6, atol=0)
+    np.testing.assert_allclose(new_fit.sd, old_fit.sd, rtol=1e-6, atol=0)
+    np.testing.assert_allclose(list(new_fit.nuisance["u_dc_m"].values()), list(old_fit.nuisance["u_dc_m"].values()),
+                               rtol=1e-6, atol=0)
+    assert new_fit.poorly_determined == old_fit.poorly_determined
 
 
 def test_non_periodic_and_too_few_runs_are_refused(rig_clean, tmp_path):
