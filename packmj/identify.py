@@ -386,12 +386,42 @@ class _RigHB:
         self.w = [1.0 / max(sg, self.floor) for sg in self.sig]
         self.ks = [[0] + [k for k in range(1, s.K + 1) if s.keep[k - 1]] for s in series]
 
+    @property
+    def w(self) -> list:
+        """Per-run equation weights (a scalar or a column per run); setting them drops the cached blocks."""
+        return self._w
+
+    @w.setter
+    def w(self, weights: list) -> None:
+        self._w = weights
+        self._weighted = [None] * len(self.series)     # per run: (w_r P_r, b_r), b_r = -w_r P_r F_r
+        self._blocks = [{} for _ in self.series]        # per run: {u_dc: (A_r = w_r P_r phi_r, u_r)}, the last two
+        self._stacked = None
+
+    def _block(self, r: int, ud0: float):
+        """(A_r, b_r, w_r P_r, u_r) of run r at the offset ud0 (m), as ``system`` stacks them (cached)."""
+        if self._weighted[r] is None:
+            s, P, w = self.series[r], self.P[r], self.w[r]
+            F = self.m * (s.signals(0.0)[4] + self.g)  # the pack acceleration does not depend on the offset
+            self._weighted[r] = (w * P, -w * P @ F)
+        wP, b_r = self._weighted[r]
+        cache, key = self._blocks[r], float(ud0)
+        if key in cache:
+            cache[key] = cache.pop(key)  # the most recent last
+        else:
+            _, u, ud, udd, _ = self.series[r].signals(ud0)
+            if len(cache) >= 2:
+                del cache[next(iter(cache))]
+            cache[key] = (wP @ regressors(u, ud, udd), u)
+        A_r, u = cache[key]
+        return A_r, b_r, wP, u
+
     def set_noise_weights(self, theta: np.ndarray, u_dc: np.ndarray) -> None:
         """Per-equation weights from the noise propagated through the law (errors in variables, linearised):
         the k-th harmonic's residual moves by m dp_k + Z_k (dp_k - dm_k) with Z_k = c1 - K/(k w)^2 + i b_eff/(k w)
         (K: tangent stiffness at the run's offset); dp, dm the accelerometers' coefficient noise."""
         a1, a2, a3, b1, _, _, c1, _, _ = theta
-        self.w = []
+        weights = []
         for s, ks, ud0 in zip(self.series, self.ks, u_dc):
             c = math.sqrt(2.0 / s.n_samples)
             sp, sm = s.sigma_acc_pack * c, s.sigma_acc_mannequin * c
@@ -402,19 +432,27 @@ class _RigHB:
                 Z = complex(c1 - Kt / kw ** 2, b1 / kw)
                 sd = math.sqrt(abs(self.m + Z) ** 2 * sp ** 2 + abs(Z) ** 2 * sm ** 2)
                 rows += [sd, sd]
-            self.w.append(1.0 / np.maximum(np.array(rows), self.floor)[:, None])
+            weights.append(1.0 / np.maximum(np.array(rows), self.floor)[:, None])
+        self.w = weights
 
     def system(self, u_dc: np.ndarray):
-        """(A, b, dA/du_dc blocks): equations A theta = b."""
-        A, b, D = [], [], []
-        for s, P, w, ud0 in zip(self.series, self.P, self.w, u_dc):
-            _, u, ud, udd, ap = s.signals(ud0)
-            phi = regressors(u, ud, udd)
-            F = self.m * (ap + self.g)
-            A.append(w * P @ phi)
-            b.append(-w * P @ F)
-            D.append((w * P, u))
-        return np.vstack(A), np.concatenate(b), D
+        """(A, b, dA/du_dc blocks): equations A theta = b.
+
+        The stacked system of the previous call is kept and only the runs whose offset changed are rebuilt: the
+        offsets' finite differences move one run at a time, and rebuilding every run for each of them made the
+        harmonic identification's cost grow with the square of the number of runs."""
+        u_dc = np.asarray(u_dc, dtype=float)
+        if self._stacked is None:
+            blocks = [self._block(r, ud0) for r, ud0 in enumerate(u_dc)]
+            self._rows = np.cumsum([0] + [blk[0].shape[0] for blk in blocks])
+            self._stacked = (np.vstack([blk[0] for blk in blocks]), np.concatenate([blk[1] for blk in blocks]),
+                             u_dc.copy(), [blk[2:] for blk in blocks])
+        A, b, cur, D = self._stacked
+        for r in np.flatnonzero(u_dc != cur):
+            A_r, _, wP, u = self._block(r, u_dc[r])
+            A[self._rows[r]:self._rows[r + 1]] = A_r
+            cur[r], D[r] = u_dc[r], (wP, u)
+        return A.copy(), b.copy(), list(D)
 
     def solve_theta(self, u_dc, free, base):
         A, b, _ = self.system(u_dc)
