@@ -23,7 +23,7 @@ import packmj
 
 # The identify functions (packmj.workflows.identify) get their docstrings with the split of that module, which
 # is in progress; they are checked once they leave this set.
-PENDING = {"identify_rig_harmonic", "identify_rig_time_domain", "gait_series", "identify_gait", "write_fit"}
+PENDING: set[str] = set()
 
 _NAME = r"\*{0,2}[A-Za-z_]\w*"
 _PARAM_ENTRY = re.compile(rf"^({_NAME}(?:\s*,\s*{_NAME})*)(?:\s+:\s+\S.*|\s*:)?$")

@@ -16,7 +16,6 @@ from packmj.engines.chain import Tissue
 from packmj.lab.markermap import load_marker_map
 from packmj.lab.trial import load_trial
 from packmj.model.pack import PARAM_NAMES, theta_of
-from packmj.workflows import identify
 from packmj.workflows.identify import (
     gait_series,
     identify_gait,
@@ -24,6 +23,7 @@ from packmj.workflows.identify import (
     identify_rig_time_domain,
     simulate_gait,
 )
+from packmj.workflows.identify import rig as identify_rig
 from packmj.workflows.rig import RigData, RigSetup, read_rig_data, simulate_rig, write_rig_data
 from packmj.workflows.synth import (
     CoreTruth,
@@ -158,12 +158,12 @@ def test_fft_harmonic_fit_equals_the_dense_least_squares(monkeypatch, noise, per
     data = simulate_rig(TRUTH, runs, RigSetup(noise=noise, seed=3, record_periods=periods))
     data = replace(data, frame=data.frame.assign(time_s=data.frame["time_s"] + t0_s))
     ts = [(g["time_s"].to_numpy(), f) for _, f, _, g in data.runs()]
-    assert [identify._whole_periods(t, f, 30) for t, f in ts] == [periods] * 3 + [0, periods]
-    half_whole = [identify._whole_periods(t[: len(t) // 2], f, 1) for t, f in ts]
+    assert [identify_rig._whole_periods(t, f, 30) for t, f in ts] == [periods] * 3 + [0, periods]
+    half_whole = [identify_rig._whole_periods(t[: len(t) // 2], f, 1) for t, f in ts]
     assert half_whole == ([periods // 2] * 3 + [0, periods // 2] if periods % 2 == 0 else [0] * 5)
-    new_series, new_fit = identify.rig_series(data), identify_rig_harmonic(data)
-    monkeypatch.setattr(identify, "_fourier_fit", _dense_fourier_fit)
-    old_series, old_fit = identify.rig_series(data), identify_rig_harmonic(data)
+    new_series, new_fit = identify_rig.rig_series(data), identify_rig_harmonic(data)
+    monkeypatch.setattr(identify_rig, "_fourier_fit", _dense_fourier_fit)
+    old_series, old_fit = identify_rig.rig_series(data), identify_rig_harmonic(data)
     for new, old in zip(new_series, old_series, strict=True):
         assert new.K == old.K == 30 and np.array_equal(new.keep, old.keep), new.run
         for a, b in ((new.acc_pack, old.acc_pack), (new.acc_rel, old.acc_rel)):
