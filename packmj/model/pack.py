@@ -537,8 +537,13 @@ PARAM_UNITS = ("N/m", "N/m^2", "N/m^3", "N s/m", "N s^2/m^2", "N s^3/m^3", "kg",
 
 
 def theta_of(susp) -> np.ndarray:
-    """(9,) parameter vector of a Suspension."""
+    """(9,) parameter vector of a Suspension: a1 a2 a3 b1 b2 b3 c1 c2 c3 (PARAM_NAMES)."""
     return np.array([*susp.a, *susp.b, *susp.c], dtype=float)
+
+
+def suspension_of(theta) -> Suspension:
+    """The Suspension of a (9,) parameter vector (the inverse of :func:`theta_of`)."""
+    return Suspension(a=tuple(theta[0:3]), b=tuple(theta[3:6]), c=tuple(theta[6:9]))
 
 
 #: A pack that slides more than this along the back has left the model's validity: every engine and batch member

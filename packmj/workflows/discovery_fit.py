@@ -20,7 +20,7 @@ from packmj.lab.kinematics import lowpass
 from packmj.lab.measured import measure_trial_pack
 from packmj.model.effects import CATALOGUE, efx_of, flags_of, make_effect
 from packmj.model.frames import gravity_pack, roll_swing
-from packmj.model.pack import Pack, theta_of
+from packmj.model.pack import Pack, suspension_of, theta_of
 from packmj.workflows.discrepancy import _sign_patterns
 
 #: Channels compared (simulate-output names; z_lateral_m: pack CoM along z_t relative to d; phi_roll_rad: the
@@ -91,7 +91,7 @@ class Component:
             th = theta_of(base.suspension)
             for (_, i, _, sc), xi in zip(RECAL, x):
                 th[i] = th[i] + float(xi) * _recal_scale(base, i, sc)
-            return pack.with_suspension(a=tuple(th[0:3]), b=tuple(th[3:6]), c=tuple(th[6:9]))
+            return replace(pack, suspension=suspension_of(th))
         eff = tuple(e for e in pack.effects if e.name != self.name) + (make_effect(self.name, self.values(x)),)
         order = list(CATALOGUE)
         return replace(pack, effects=tuple(sorted(eff, key=lambda e: order.index(e.name))))

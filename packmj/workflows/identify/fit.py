@@ -9,7 +9,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from packmj.errors import PackmjError
-from packmj.model.pack import PARAM_NAMES, PARAM_UNITS, Pack, Suspension
+from packmj.model.pack import PARAM_NAMES, PARAM_UNITS, Pack, suspension_of
 
 #: |c1| above this fraction of the pack mass is reported as implausible (the default pack: 0.8 kg of 11.5 kg).
 C1_PLAUSIBLE_FRACTION = 0.5
@@ -76,8 +76,7 @@ def _jf(x):
 
 
 def _pack_with(base: Pack, theta: np.ndarray, source: str) -> Pack:
-    s = Suspension(a=tuple(theta[0:3]), b=tuple(theta[3:6]), c=tuple(theta[6:9]))
-    return replace(base, suspension=s, source=source)
+    return replace(base, suspension=suspension_of(theta), source=source)
 
 
 def _scales(theta, free, n_nuisance: int, nuisance_scale: float = 0.01) -> np.ndarray:
