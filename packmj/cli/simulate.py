@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 from packmj.cli.common import engine, output_path, pack_file, quiet
 from packmj.engines.simulate import STEADY_METHODS, simulate
 from packmj.errors import PackmjError
@@ -9,7 +11,7 @@ from packmj.files import check_not_inputs, write_atomic
 from packmj.model.gait import WalkingGait, walking_trunk_motion
 from packmj.model.pack import load_pack
 from packmj.model.response import write_response_csv
-from packmj.model.trunk import read_trunk_table
+from packmj.model.trunk import MAX_TABLE_ROWS, read_trunk_table
 from packmj.progress import Progress
 
 
@@ -33,6 +35,10 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+#: Sample rates the walking generator writes, Hz.
+RATE_RANGE_HZ = (1.0, 10_000.0)
+
+
 def cmd_gait(args) -> int:
     out = output_path(args.out)
     if args.cycles < 1:
@@ -40,8 +46,14 @@ def cmd_gait(args) -> int:
     if not (0.2 <= args.speed <= 3.0) or not (1.0 <= args.step_frequency <= 3.5):
         raise PackmjError(f"--speed {args.speed} m/s / --step-frequency {args.step_frequency} Hz: expected a "
                           "walking gait (0.2-3 m/s, 1-3.5 Hz)")
+    if not (math.isfinite(args.rate) and RATE_RANGE_HZ[0] <= args.rate <= RATE_RANGE_HZ[1]):
+        raise PackmjError(f"--rate {args.rate:g}: expected a sample rate of {RATE_RANGE_HZ[0]:g}-{RATE_RANGE_HZ[1]:g} Hz")
     g = WalkingGait(speed_mps=args.speed, step_frequency_hz=args.step_frequency,
                     vertical_excursion_m=args.vertical_excursion)
+    n_rows = args.cycles * g.stride_period_s * args.rate + 1
+    if n_rows > MAX_TABLE_ROWS:
+        raise PackmjError(f"--cycles {args.cycles} at --rate {args.rate:g} Hz: {n_rows:.3g} samples (limit "
+                          f"{MAX_TABLE_ROWS:.0e}): generate fewer strides or split the walk")
     tr = walking_trunk_motion(g, n_cycles=args.cycles, sample_rate_hz=args.rate)
     df = tr.table()
     write_atomic(out, lambda tmp: df.to_csv(tmp, index=False, float_format="%.17g"))

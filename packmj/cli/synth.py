@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from dataclasses import replace
 
-from packmj.cli.common import NewDir, finite, marker_map, out_dir, output_dir, trial_inputs
+from packmj.cli.common import NewDir, finite, marker_map, out_dir, output_dir, quiet, trial_inputs
 from packmj.errors import PackmjError
 from packmj.files import check_not_inputs
 from packmj.lab.kinematics import lab_to_paper
@@ -13,6 +13,7 @@ from packmj.lab.markermap import AXES
 from packmj.lab.trial import load_trial
 from packmj.model.gait import WalkingGait
 from packmj.model.pack import load_pack
+from packmj.progress import Progress
 from packmj.workflows.synth import (
     CoreTruth,
     SynthOptions,
@@ -29,6 +30,8 @@ MAX_SYNTH_CYCLES = 4000
 
 def cmd_synth(args) -> int:
     out = output_dir(args.out)
+    if args.name.lower().endswith(".c3d"):  # the file is <name>.c3d: "x.c3d" means x.c3d, not x.c3d.c3d
+        args.name = args.name[:-4]
     check_not_inputs(synth_paths(out, args.name).values(), [args.pack, args.trunk, args.markers, args.grf])
     pack = load_pack(args.pack)
     finite("--noise-mm", args.noise_mm, 0.0, 50.0, "a marker noise SD of 0-50 mm")
@@ -42,12 +45,16 @@ def cmd_synth(args) -> int:
         if v not in AXES:
             raise PackmjError(f"{opt} {v!r}: expected one of {', '.join(AXES)}")
     lab_to_paper(args.lab_up, args.lab_forward)
-    trunk, events, start, x0, what = _trunk_source(args, pack)
-    opts = SynthOptions(rate_hz=args.rate, noise_m=args.noise_mm * 1e-3, gaps=args.gaps, seed=args.seed,
-                        lab_up=args.lab_up, lab_forward=args.lab_forward)
-    st = synthesize(trunk, events, CoreTruth(pack), opts, name=args.name, record_from_s=start, x0=x0)
-    with NewDir(out):
-        paths = write_synth(st, out, name=args.name)
+    with Progress(None, "virtual lab", quiet=args.quiet) as prog:
+        prog.status("trunk motion")
+        trunk, events, start, x0, what = _trunk_source(args, pack)
+        opts = SynthOptions(rate_hz=args.rate, noise_m=args.noise_mm * 1e-3, gaps=args.gaps, seed=args.seed,
+                            lab_up=args.lab_up, lab_forward=args.lab_forward)
+        prog.status("the truth pack and its markers")
+        st = synthesize(trunk, events, CoreTruth(pack), opts, name=args.name, record_from_s=start, x0=x0)
+        prog.status("writing")
+        with NewDir(out):
+            paths = write_synth(st, out, name=args.name)
     u = st.truth.response.u_m
     print(f"packmj synth: {what}; {len(st.markers.time_s)} frames at {args.rate:g} Hz, {len(st.markers.labels)} "
           f"markers, noise {args.noise_mm:g} mm, {args.gaps} gap(s), {len(st.markers.events)} events; truth u "
@@ -78,7 +85,7 @@ def _trunk_source(args, pack):
 def register(subparsers) -> None:
     """Add the ``synth`` parser to ``subparsers`` (of ``packmj``'s parser)."""
     y = subparsers.add_parser(
-        "synth", parents=[out_dir(), trial_inputs(many=False)],
+        "synth", parents=[out_dir(), trial_inputs(many=False), quiet()],
         help="virtual lab: make a measured trial from trunk motion and a truth pack",
         description="Reads a truth pack file and a trunk motion source (a real trial with --trunk, else the walking "
         "generator, docs/model.md#walking-generator); writes DIR/NAME.c3d (trunk landmarks C7, T8, IJ, PX and pack "
@@ -95,5 +102,5 @@ def register(subparsers) -> None:
     y.add_argument("--seed", type=int, default=0, help="seed of the noise and the gaps")
     y.add_argument("--lab-up", default="+Z", help="lab axis that is up in the C3D (default +Z)")
     y.add_argument("--lab-forward", default="+X", help="lab axis of the walking direction (default +X)")
-    y.add_argument("--name", default="trial", help="C3D file name (without .c3d)")
+    y.add_argument("--name", default="trial", help="C3D file name (.c3d is added unless given)")
     y.set_defaults(func=cmd_synth)

@@ -71,6 +71,19 @@ def model_xml(pack: Pack) -> str:
     return ET.tostring(root, encoding="unicode")
 
 
+@contextmanager
+def mujoco_messages():
+    """Collect MuJoCo's warning messages into a list (yielded) instead of stderr and MUJOCO_LOG.TXT, restoring
+    the previous handler afterwards; packmj reports them through its own errors and warnings."""
+    said: list[str] = []
+    prev = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(said.append)
+    try:
+        yield said
+    finally:
+        mujoco.set_mju_user_warning(prev)
+
+
 def build_model(pack: Pack, *, timestep_s: float = DT_MAX_S, g_mps2: float = G_MPS2) -> mujoco.MjModel:
     """Compile models/trunk_pack.xml (with the effects' joints, ``model_xml``) with the pack file's values
     written in through MjSpec."""
@@ -247,7 +260,7 @@ class MujocoEngine:
 
     @contextmanager
     def _drive(self):
-        with _LOCK:
+        with _LOCK, mujoco_messages() as self._mj_messages:
             self._ctx.status = 0
             if self.lib is not None:
                 self.lib.packmj_install(ctypes.byref(self._ctx))
@@ -420,4 +433,6 @@ class MujocoEngine:
         for i, w in enumerate(self.data.warning):
             if w.number > 0:
                 name = mujoco.mjtWarning(i).name
-                raise PackmjError(f"mujoco engine: MuJoCo warning {name} ({w.number} times) during the simulation")
+                said = getattr(self, "_mj_messages", None)
+                raise PackmjError(f"mujoco engine: MuJoCo warning {name} ({w.number} times) during the simulation"
+                                  + (f": {said[0].strip()}" if said else ""))

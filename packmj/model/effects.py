@@ -153,8 +153,10 @@ def make_effect(name: str, values: dict, source: str = "<effects>") -> Effect:
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise PackmjError(f"{source}: [effects.{name}] {p.name} = {v!r}: expected a number")
         v = float(v)
-        if math.isnan(v):
+        if math.isnan(v) and p.name not in values:  # a NaN default marks a value the file must give
             raise PackmjError(f"{source}: [effects.{name}] {p.name} is missing ({p.doc})")
+        if math.isnan(v):
+            raise PackmjError(f"{source}: [effects.{name}] {p.name} = nan: expected a number ({p.doc})")
         ok = (v > p.lower if p.lower_open else v >= p.lower) and v <= p.upper
         if not (math.isfinite(v) and ok):
             lo = "(" if p.lower_open else "["

@@ -192,6 +192,12 @@ def solve_u_ddot(R_N: float, M_kg: float, c2: float, c3: float) -> float:
     return math.copysign(y, R_N)
 
 
+#: Masses and principal moments of inertia accepted for a pack (MuJoCo refuses bodies below 1e-15; beyond these
+#: the numbers are not a carried load in SI units).
+MASS_RANGE_KG = (0.01, 500.0)
+INERTIA_RANGE_KGM2 = (1e-8, 1e3)
+
+
 def validate_pack(p: Pack) -> None:
     """Refuse parameter sets that are unphysical or make the ü solve non-unique; one line saying which and why."""
     src = p.source
@@ -201,6 +207,8 @@ def validate_pack(p: Pack) -> None:
 
     if not (isinstance(p.mass_kg, float) and math.isfinite(p.mass_kg) and p.mass_kg > 0):
         bad(f"[pack] mass_kg = {p.mass_kg!r}", "expected a finite mass > 0 kg")
+    if not MASS_RANGE_KG[0] <= p.mass_kg <= MASS_RANGE_KG[1]:
+        bad(f"[pack] mass_kg = {p.mass_kg:g}", f"expected a pack of {MASS_RANGE_KG[0]:g}-{MASS_RANGE_KG[1]:g} kg")
     J = np.array(p.inertia_kgm2, dtype=float)
     if J.shape != (3, 3) or not np.all(np.isfinite(J)):
         bad("[pack] inertia_kgm2", "expected a 3x3 matrix of finite numbers (kg m^2)")
@@ -209,6 +217,9 @@ def validate_pack(p: Pack) -> None:
     ev = np.linalg.eigvalsh(J)
     if ev[0] <= 0:
         bad("[pack] inertia_kgm2", f"not positive definite (principal moments {ev.round(6).tolist()} kg m^2)")
+    if ev[0] < INERTIA_RANGE_KGM2[0] or ev[2] > INERTIA_RANGE_KGM2[1]:
+        bad("[pack] inertia_kgm2", f"principal moments {[float(f'{x:.3g}') for x in ev]} kg m^2; expected "
+            f"{INERTIA_RANGE_KGM2[0]:g}-{INERTIA_RANGE_KGM2[1]:g} kg m^2 (a pack, in SI units)")
     if ev[0] + ev[1] < ev[2] * (1 - 1e-9):
         bad("[pack] inertia_kgm2", f"principal moments {ev.round(6).tolist()} violate the triangle inequality "
             "(no rigid body has them)")

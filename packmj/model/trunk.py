@@ -21,6 +21,9 @@ from scipy.spatial.transform import Rotation, RotationSpline
 
 from packmj.errors import PackmjError
 
+#: Most rows of a table packmj reads or writes (trunk poses, rig data): at one integration step a row, the
+#: engines' step limit (packmj.engines.base.MAX_STEPS); longer walks are split into several tables.
+MAX_TABLE_ROWS = 10_000_000
 TRUNK_COLUMNS = (
     "time_s",
     "trunk_pos_x_m",
@@ -190,6 +193,12 @@ def _row(i: int) -> str:
     return f"data row {i + 1}"
 
 
+#: Sample intervals of a trunk table (1 Hz to 100 kHz), s, and the farthest trunk position from the origin, m
+#: (a day's walk; beyond it the numbers are not metres or the simulation loses precision).
+SAMPLE_INTERVAL_RANGE_S = (1e-5, 1.0)
+MAX_POSITION_M = 1e5
+
+
 def _validate(t, p, q, source):
     n = len(t)
     if n < MIN_SAMPLES:
@@ -202,13 +211,21 @@ def _validate(t, p, q, source):
             i, j = np.argwhere(bad)[0]
             col = name if name == "time_s" else f"{name}_{'wxyz'[j] if name == 'trunk_quat' else 'xyz'[j]}"
             col += "" if name != "trunk_pos" else "_m"
-            raise PackmjError(f"{source}: column {col}, {_row(i)}: value {arr[i, j]!r} is not a finite number")
+            raise PackmjError(f"{source}: column {col}, {_row(i)}: value {float(arr[i, j])!r} is not a finite number")
     dt = np.diff(t)
     if np.any(dt <= 0):
         i = int(np.argmax(dt <= 0))
-        raise PackmjError(f"{source}: column time_s must increase strictly; {_row(i + 1)} has {t[i + 1]!r} "
-                          f"after {t[i]!r}")
+        raise PackmjError(f"{source}: column time_s must increase strictly; {_row(i + 1)} has {float(t[i + 1])!r} "
+                          f"after {float(t[i])!r}")
     mean_dt = (t[-1] - t[0]) / (n - 1)
+    if not SAMPLE_INTERVAL_RANGE_S[0] <= mean_dt <= SAMPLE_INTERVAL_RANGE_S[1]:
+        raise PackmjError(f"{source}: column time_s steps {mean_dt:.3g} s on average; expected a sample interval of "
+                          f"{SAMPLE_INTERVAL_RANGE_S[0]:g}-{SAMPLE_INTERVAL_RANGE_S[1]:g} s (seconds, 1 Hz-100 kHz)")
+    far = np.abs(p) > MAX_POSITION_M
+    if far.any():
+        i, j = np.argwhere(far)[0]
+        raise PackmjError(f"{source}: column trunk_pos_{'xyz'[j]}_m, {_row(i)}: {float(p[i, j]):.3g} m; expected "
+                          f"positions within {MAX_POSITION_M:g} m of the origin (metres)")
     dev = np.abs(dt - mean_dt) / mean_dt
     if np.any(dev > UNIFORM_DT_TOL):
         i = int(np.argmax(dev > UNIFORM_DT_TOL))
@@ -279,6 +296,11 @@ def read_trunk_table(path: str | Path, *, periodic: bool = False) -> TrunkMotion
         raise PackmjError(f"{path}: duplicate column names")
     df.columns = cols
     for c in TRUNK_COLUMNS:
+        dtype = df[c].dtype
+        if pd.api.types.is_datetime64_any_dtype(dtype) or pd.api.types.is_timedelta64_dtype(dtype) \
+                or pd.api.types.is_bool_dtype(dtype):
+            unit = "seconds" if c == "time_s" else "numbers"
+            raise PackmjError(f"{path}: column {c} holds {df[c].dtype} values; expected {unit} (float)")
         v = pd.to_numeric(df[c], errors="coerce")
         bad = v.isna() & df[c].notna()
         if bad.any():

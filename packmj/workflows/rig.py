@@ -30,11 +30,16 @@ import numpy as np
 import pandas as pd
 from scipy.interpolate import CubicSpline
 
+from packmj.engines.base import MAX_STEPS
 from packmj.engines.chain import Tissue, integrate
 from packmj.errors import PackmjError
 from packmj.files import write_atomic
 from packmj.model.pack import G_MPS2, Pack, theta_of
+from packmj.model.trunk import MAX_TABLE_ROWS
 
+#: Header keys of a rig-data file: required (format first), and informational (written, not needed to identify).
+HEADER_REQUIRED = ("format", "pack_mass_kg", "pack_inertia_kgm2", "pack_com_offset_m", "mannequin_mass_kg", "g_mps2")
+HEADER_INFORMATIONAL = ("noise", "tissue", "source", "max_period_drift_m")
 RIG_COLUMNS = ("run", "frequency_hz", "amplitude_m", "time_s", "ram_disp_m", "acc_mannequin_mps2",
                "acc_pack_mps2", "load_cell_N")
 FORMAT = "packmj rig data 1"
@@ -92,6 +97,17 @@ class RigData:
         return float(self.meta["pack_mass_kg"])
 
 
+def _check_size(n_steps: int, n_rows: float, setup: RigSetup) -> None:
+    """Refuse, before allocating, a rig simulation beyond the engines' step limit or a record beyond the table
+    limit (the arrays take ~100 bytes a step)."""
+    if n_steps > MAX_STEPS:
+        raise PackmjError(f"rig simulation: {n_steps:.3g} integration steps ({setup.record_periods} recorded periods "
+                          f"per run; limit {MAX_STEPS:.0e}): record fewer periods or fewer runs")
+    if n_rows > MAX_TABLE_ROWS:
+        raise PackmjError(f"rig simulation: {n_rows:.3g} rows of rig data at {setup.sample_rate_hz:g} Hz (limit "
+                          f"{MAX_TABLE_ROWS:.0e}): record fewer periods or lower the rate")
+
+
 def simulate_rig(pack: Pack, runs=None, setup: RigSetup = RigSetup()) -> RigData:
     """Steady-state rig responses of ``pack`` for every (frequency, amplitude) run, all runs in one batch.
 
@@ -142,6 +158,7 @@ def simulate_rig(pack: Pack, runs=None, setup: RigSetup = RigSetup()) -> RigData
     T = 1.0 / f
     S = setup.steps_per_period
     n_per = int(max(0 if setup.allow_transient else 4, math.ceil(setup.settle_s * f.max()))) + setup.record_periods
+    _check_size(len(runs) * n_per * S, float(np.sum(setup.record_periods * T * setup.sample_rate_hz)), setup)
     h = T / S
     k = np.arange(2 * n_per * S + 1)
     t_half = 0.5 * h[:, None] * k[None, :]
@@ -283,9 +300,13 @@ def read_rig_data(path: str | Path) -> RigData:
         raise PackmjError(f"{name}: unknown column {extra[0]!r}; expected {', '.join(RIG_COLUMNS)}")
     if meta.get("format") != FORMAT:
         raise PackmjError(f"{name}: header 'format = \"{FORMAT}\"' missing or different ({meta.get('format')!r})")
-    for key in ("pack_mass_kg", "pack_inertia_kgm2", "pack_com_offset_m", "mannequin_mass_kg", "g_mps2"):
+    for key in HEADER_REQUIRED:
         if key not in meta:
             raise PackmjError(f"{name}: header key {key!r} missing (# {key} = ...)")
+    unknown = [k for k in meta if k not in HEADER_REQUIRED + HEADER_INFORMATIONAL]
+    if unknown:
+        raise PackmjError(f"{name}: unknown header key {unknown[0]!r}; expected "
+                          f"{', '.join(HEADER_REQUIRED + HEADER_INFORMATIONAL)}")
     for key, lo, hi in (("pack_mass_kg", 0.0, 500.0), ("mannequin_mass_kg", 0.0, 1000.0), ("g_mps2", 0.0, 30.0)):
         v = meta[key]
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo < v < hi:

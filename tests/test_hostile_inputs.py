@@ -1,0 +1,152 @@
+"""Issue 14's hostile-user cases, one regression test each: what used to reach the user as a traceback, a stray
+stderr line or file, a silent acceptance or a misnamed output is now one ``packmj: error:`` line (exit 2, nothing
+written), or the documented behaviour."""
+
+from __future__ import annotations
+
+import os
+import re
+from importlib.resources import files
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import packmj as pm
+from packmj.cli import main
+from packmj.engines.mujoco import MujocoEngine, mujoco_messages
+from packmj.model.trunk import TrunkMotion
+
+PACK = (files("packmj.models") / "default_pack.toml").read_text(encoding="utf-8")
+
+
+@pytest.fixture
+def lab(tmp_path, monkeypatch):
+    """A working folder with a pack file and a two-stride trunk table; the run's cwd (for stray files)."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "p.toml").write_text(PACK, encoding="utf-8")
+    pm.walking_trunk_motion(n_cycles=2).table().to_csv(tmp_path / "g.csv", index=False)
+    return tmp_path
+
+
+def refused(capfd, argv, pattern: str, out=None):
+    """Exit 2, exactly one stderr line (fd-level: C libraries included) matching ``pattern``, ``out`` not made."""
+    before = set(os.listdir("."))
+    code = main([str(a) for a in argv])
+    err = capfd.readouterr().err
+    assert code == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("packmj: error: "), err
+    assert re.search(pattern, lines[0]), lines[0]
+    assert set(os.listdir(".")) == before, "a refused run left files"
+    if out is not None:
+        assert not os.path.exists(out)
+
+
+def pack_with(lab, old: str, new: str, name: str) -> str:
+    text = PACK.replace(old, new)
+    assert text != PACK
+    (lab / name).write_text(text, encoding="utf-8")
+    return name
+
+
+def test_tiny_pack_mass_refused_before_mujoco_compiles(lab, capfd):
+    p = pack_with(lab, "mass_kg = 11.5", "mass_kg = 1e-300", "tiny.toml")
+    refused(capfd, ["simulate", "g.csv", "--pack", p, "--out", "o.csv"], r"mass_kg = 1e-300: expected a pack of", "o.csv")
+
+
+def test_huge_pack_mass_refused(lab, capfd):
+    p = pack_with(lab, "mass_kg = 11.5", "mass_kg = 1e300", "huge.toml")
+    refused(capfd, ["simulate", "g.csv", "--pack", p, "--out", "o.csv"], r"mass_kg = 1e\+300", "o.csv")
+
+
+def test_gait_negative_rate_refused(lab, capfd):
+    refused(capfd, ["gait", "x.csv", "--rate", "-5"], r"--rate -5: expected a sample rate", "x.csv")
+
+
+def test_gait_huge_cycle_count_refused_before_allocating(lab, capfd):
+    refused(capfd, ["gait", "x.csv", "--cycles", "100000000"], r"samples \(limit 1e\+07\)", "x.csv")
+
+
+def test_rig_simulate_huge_period_count_refused_before_allocating(lab, capfd):
+    refused(capfd, ["rig", "simulate", "p.toml", "--out", "r.csv", "--periods", "100000000"],
+            r"integration steps .*limit 1e\+07", "r.csv")
+
+
+def test_unknown_rig_data_header_key_refused(lab, capfd):
+    assert main(["rig", "simulate", "p.toml", "--out", "r.csv", "--periods", "2"]) == 0
+    text = (lab / "r.csv").read_text().splitlines(keepends=True)
+    (lab / "r2.csv").write_text("".join(text[:1] + ['# colour = "red"\n'] + text[1:]))
+    capfd.readouterr()
+    refused(capfd, ["identify", "rig", "r2.csv", "--out", "x.toml"], r"unknown header key 'colour'", "x.toml")
+
+
+def test_nan_effect_value_is_reported_as_nan_not_missing(lab, capfd):
+    p = lab / "nan.toml"
+    p.write_text(PACK + "\n[effects.strap_preload]\nF0_N = nan\n", encoding="utf-8")
+    refused(capfd, ["simulate", "g.csv", "--pack", p.name, "--out", "o.csv"], r"F0_N = nan: expected a number")
+
+
+def test_messages_show_plain_numbers_not_numpy_reprs(lab, capfd):
+    df = pd.read_csv("g.csv")
+    df.loc[4, "trunk_pos_y_m"] = np.nan
+    df.to_csv("bad.csv", index=False)
+    refused(capfd, ["simulate", "bad.csv", "--pack", "p.toml", "--out", "o.csv"], r"value nan is not a finite")
+    df = pd.read_csv("g.csv")
+    df.loc[3, "time_s"] = df.loc[2, "time_s"]
+    df.to_csv("bad2.csv", index=False)
+    refused(capfd, ["simulate", "bad2.csv", "--pack", "p.toml", "--out", "o.csv"], r"has \d\.\d+ after \d\.\d+$")
+
+
+def test_datetime_time_column_in_parquet_refused(lab, capfd):
+    df = pd.read_csv("g.csv")
+    df["time_s"] = pd.to_datetime(df["time_s"], unit="s")
+    df.to_parquet("dt.parquet")
+    refused(capfd, ["simulate", "dt.parquet", "--pack", "p.toml", "--out", "o.csv"],
+            r"column time_s holds datetime64\[ns\] values; expected seconds")
+
+
+def test_time_axis_in_nanoseconds_refused_before_simulating(lab, capfd):
+    df = pd.read_csv("g.csv")
+    df["time_s"] *= 1e-9
+    df.to_csv("fast.csv", index=False)
+    refused(capfd, ["simulate", "fast.csv", "--pack", "p.toml", "--out", "o.csv"], r"expected a sample interval")
+
+
+def test_positions_of_1e300_refused_before_simulating(lab, capfd):
+    df = pd.read_csv("g.csv")
+    df["trunk_pos_x_m"] *= 1e300
+    df.to_csv("far.csv", index=False)
+    refused(capfd, ["simulate", "far.csv", "--pack", "p.toml", "--out", "o.csv"], r"expected positions within")
+
+
+def test_mujoco_warnings_reach_the_error_not_stderr_or_a_log_file(lab, capfd):
+    """A trunk motion MuJoCo cannot integrate (a 100 km jump within 10 us, inside the table's limits): MuJoCo's
+    warning text is in packmj's one error line; nothing on stderr, no MUJOCO_LOG.TXT."""
+    t = np.arange(8) * 1e-5
+    pos = np.zeros((8, 3))
+    pos[4:, 0] = 9e4
+    q = np.tile([1.0, 0.0, 0.0, 0.0], (8, 1))
+    with pytest.raises(pm.PackmjError, match=r"mujoco engine: .*(MuJoCo warning|diverges)"):
+        MujocoEngine(pm.default_pack(), TrunkMotion(t, pos, q)).run(0.0, 0.0)
+    assert capfd.readouterr().err == ""
+    assert not (lab / "MUJOCO_LOG.TXT").exists()
+
+
+def test_mujoco_messages_restores_the_previous_handler():
+    import mujoco
+
+    before = mujoco.get_mju_user_warning()
+    with mujoco_messages() as said:
+        assert mujoco.get_mju_user_warning() is not before
+    assert mujoco.get_mju_user_warning() == before and said == []
+
+
+def test_synth_name_with_c3d_suffix_is_not_doubled(lab, capfd):
+    assert main(["synth", "--pack", "p.toml", "--out", "s", "--cycles", "3", "--name", "x.c3d", "--quiet"]) == 0
+    assert (lab / "s" / "x.c3d").is_file() and not (lab / "s" / "x.c3d.c3d").exists()
+
+
+def test_synth_has_quiet(lab, capfd):
+    assert main(["synth", "--pack", "p.toml", "--out", "s", "--cycles", "3", "--quiet"]) == 0
+    assert capfd.readouterr().err == ""
