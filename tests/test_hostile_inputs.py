@@ -150,3 +150,20 @@ def test_synth_name_with_c3d_suffix_is_not_doubled(lab, capfd):
 def test_synth_has_quiet(lab, capfd):
     assert main(["synth", "--pack", "p.toml", "--out", "s", "--cycles", "3", "--quiet"]) == 0
     assert capfd.readouterr().err == ""
+
+
+def test_pack_com_offset_of_1e300_refused_without_a_numpy_warning(lab, capfd):
+    p = pack_with(lab, "com_offset_m = [-0.22, 0.05, 0.0]", "com_offset_m = [1e300, 0.0, 0.0]", "com.toml")
+    refused(capfd, ["simulate", "g.csv", "--pack", p, "--out", "o.csv"], r"com_offset_m = \[1e\+300.*expected metres")
+
+
+def test_collapsed_pack_markers_refused_without_a_scipy_warning(recwarn):
+    """Corrupted pack-marker data (all markers on one point in a frame): one PackmjError, no scipy warning."""
+    from packmj.lab.measured import fit_rigid
+
+    local = np.array([[0.1, 0.0, 0.0], [0.0, 0.1, 0.0], [0.0, 0.0, 0.1], [0.1, 0.1, 0.0]])
+    world = np.tile(local, (3, 1, 1)) + 1.0
+    world[1] = 0.5  # frame 1: every marker at (0.5, 0.5, 0.5)
+    with pytest.raises(pm.PackmjError, match=r"frame 1: the pack markers present are \(nearly\) coincident"):
+        fit_rigid(local, world, where="trial.c3d")
+    assert not [w for w in recwarn if "rotation" in str(w.message).lower()]

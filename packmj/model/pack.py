@@ -226,7 +226,7 @@ def validate_pack(p: Pack) -> None:
     d = np.array(p.com_offset_m, dtype=float)
     if d.shape != (3,) or not np.all(np.isfinite(d)):
         bad("[pack] com_offset_m", "expected 3 finite numbers (m)")
-    if np.linalg.norm(d) > 2.0:
+    if np.abs(d).max() > 2.0 or np.linalg.norm(d) > 2.0:  # (the max first: no overflow)
         bad(f"[pack] com_offset_m = {d.tolist()}", "pack CoM more than 2 m from the trunk CoM; expected metres")
 
     s = p.suspension
