@@ -167,3 +167,30 @@ def test_collapsed_pack_markers_refused_without_a_scipy_warning(recwarn):
     with pytest.raises(pm.PackmjError, match=r"frame 1: the pack markers present are \(nearly\) coincident"):
         fit_rigid(local, world, where="trial.c3d")
     assert not [w for w in recwarn if "rotation" in str(w.message).lower()]
+
+
+@pytest.fixture
+def virtual_trial(lab):
+    """A virtual-lab trial (C3D, its marker map and pack file) in the working folder, walking +X overground."""
+    assert main(["synth", "--pack", "p.toml", "--out", "v", "--cycles", "4", "--quiet"]) == 0
+    return lab / "v"
+
+
+def test_map_assigning_a_pack_marker_to_a_trunk_landmark_refused(virtual_trial, capfd):
+    v = virtual_trial
+    (v / "bad.toml").write_text((v / "markers.toml").read_text().replace('PX = "PX"', 'PX = "PK1"'))
+    capfd.readouterr()
+    refused(capfd, ["replay", v / "trial.c3d", "--pack", v / "pack.toml", "--markers", v / "bad.toml", "--out",
+                    "out"], r"marker 'PK1' is both a pack marker \(\[pack.markers\]\) and the trunk's PX", "out")
+
+
+def test_map_forward_axis_contradicted_by_the_walking_is_warned(virtual_trial, capfd):
+    from packmj.lab.markermap import load_marker_map
+    from packmj.lab.trial import load_trial
+
+    v = virtual_trial
+    (v / "back.toml").write_text((v / "markers.toml").read_text().replace('forward = "+X"', 'forward = "-X"'))
+    tr = load_trial(v / "trial.c3d", load_marker_map(v / "back.toml"))
+    assert any("[lab] forward = '-X' but the trunk travels +X" in w for w in tr.warnings), tr.warnings
+    ok = load_trial(v / "trial.c3d", load_marker_map(v / "markers.toml"))
+    assert not any("[lab] forward" in w for w in ok.warnings)

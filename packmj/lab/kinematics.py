@@ -82,6 +82,17 @@ def detect_up(top_m: np.ndarray, bottom_m: np.ndarray) -> tuple[str, float]:
     return _dominant(v)
 
 
+def travel_direction(time_s: np.ndarray, travel_m: np.ndarray, up: str) -> tuple[str | None, float]:
+    """(the lab axis the track travels along horizontally, or None below OVERGROUND_SPEED_MPS; its mean speed, m/s)
+    of a track (N,3) in lab axes whose up axis is ``up``."""
+    disp = np.array(travel_m[-1] - travel_m[0], dtype=float)
+    disp[_AXIS[up[1]]] = 0.0
+    speed = float(np.linalg.norm(disp) / (time_s[-1] - time_s[0]))
+    if not speed > OVERGROUND_SPEED_MPS:
+        return None, speed
+    return _dominant(disp, exclude=_AXIS[up[1]])[0], speed
+
+
 def detect_lab_axes(*, time_s: np.ndarray, top_m: np.ndarray, bottom_m: np.ndarray | None,
                     travel_m: np.ndarray, front_m: np.ndarray | None, back_m: np.ndarray | None,
                     up: str = "auto", forward: str = "auto", where: str = "", bottom_what: str = "feet",
@@ -114,9 +125,7 @@ def detect_lab_axes(*, time_s: np.ndarray, top_m: np.ndarray, bottom_m: np.ndarr
         how.append(f"up {up} ({what})")
     iu = _AXIS[up[1]]
     if forward == "auto":
-        disp = travel_m[-1] - travel_m[0]
-        disp[iu] = 0.0
-        speed = float(np.linalg.norm(disp) / (time_s[-1] - time_s[0]))
+        travel, speed = travel_direction(time_s, travel_m, up)
         anat, facing = None, ""
         if front_m is not None:
             anat, _ = _dominant(np.nanmean(front_m - back_m, axis=0), exclude=iu)
@@ -124,8 +133,8 @@ def detect_lab_axes(*, time_s: np.ndarray, top_m: np.ndarray, bottom_m: np.ndarr
         elif thorax_R is not None:
             anat, _ = _dominant(np.nanmean(thorax_R[:, :, 0], axis=0), exclude=iu)
             facing = "thorax"
-        if speed > OVERGROUND_SPEED_MPS:
-            forward, _ = _dominant(disp, exclude=iu)
+        if travel is not None:
+            forward = travel
             how.append(f"walking {forward} (overground, {speed:.2f} m/s)")
             if anat is not None and anat != forward:
                 raise PackmjError(f"{where}: the subject travels {forward} but faces {anat}; "

@@ -26,6 +26,7 @@ from packmj.lab.kinematics import (
     lowpass,
     lowpass_rotation,
     thorax_frame,
+    travel_direction,
     walking_evidence,
 )
 from packmj.lab.labels import label_index
@@ -131,7 +132,7 @@ def _found(findings: dict | None, **kw) -> None:
         findings.update(kw)
 
 
-def _lab_axes(path: Path, t, raw, rm, mm: MarkerMap, lm_lab: dict, rows: slice, feet):
+def _lab_axes(path: Path, t, raw, rm, mm: MarkerMap, lm_lab: dict, rows: slice, feet, warnings: list):
     """(up, forward, how) of the lab: from the trunk above the feet (else the pelvis, else the sacrum), the travel
     and the feet's direction; a map's axis is checked against the markers where they can tell."""
     where = str(path)
@@ -161,6 +162,10 @@ def _lab_axes(path: Path, t, raw, rm, mm: MarkerMap, lm_lab: dict, rows: slice, 
     up, fwd, how = detect_lab_axes(time_s=t, top_m=top, bottom_m=bottom, travel_m=top, front_m=front, back_m=back,
                                    up=mm.up, forward=mm.forward, where=where, bottom_what=bottom_what,
                                    thorax_R=R_lab)
+    travel, speed = travel_direction(t, top, up) if mm.forward != "auto" else (None, 0.0)
+    if travel is not None and travel != fwd:
+        warnings.append(f"the marker map says [lab] forward = {fwd!r} but the trunk travels {travel} "
+                        f"({speed:.2f} m/s overground); check [lab] forward")
     if mm.up != "auto":  # a map's axis is checked against the markers where they can tell
         seen, dominance = detect_up(top, bottom) if bottom is not None else (mm.up, 0.0)
         if dominance >= UP_DOMINANCE and seen != mm.up:
@@ -237,6 +242,11 @@ def load_trial(path: str | Path, mm: MarkerMap, *, pack: Pack | None = None, grf
     rm = resolve(mm, [x for x in raw.labels if raw.has(x)], str(path), explain=raw.marker)
     _found(findings, matched=rm)
     pack_files = _pack_labels(raw, pack, rm.subject, warnings)
+    both = {lab: role for role, lab in rm.trunk.items() if lab in pack_files.values()}
+    if both:
+        lab, role = next(iter(both.items()))
+        raise PackmjError(f"{path}: marker {lab!r} is both a pack marker ([pack.markers]) and the trunk's {role} "
+                          "landmark; a marker is on the pack or on the trunk: fix the marker map or the pack file")
     if grf is not None and path.suffix.lower() == ".c3d":
         raise PackmjError(f"{path}: --grf is for TRC trials; a C3D carries its own force plates")
     win = usable_window(raw, rm.trunk_labels, max_fill_s=mm.max_gap_s)
@@ -250,7 +260,7 @@ def load_trial(path: str | Path, mm: MarkerMap, *, pack: Pack | None = None, grf
 
     # Lab axes -> paper frame.
     feet = _event_markers(raw, rm, mm, t[0], t[-1], warnings)
-    up, fwd, how = _lab_axes(path, t, raw, rm, mm, lm_lab, rows, feet)
+    up, fwd, how = _lab_axes(path, t, raw, rm, mm, lm_lab, rows, feet, warnings)
     _found(findings, lab_up=up, lab_forward=fwd, lab_how=how)
     R = lab_to_paper(up, fwd)
     walk = walking_evidence(t, np.mean(list(lm_lab.values()), axis=0) @ R.T)

@@ -198,6 +198,45 @@ MASS_RANGE_KG = (0.01, 500.0)
 INERTIA_RANGE_KGM2 = (1e-8, 1e3)
 
 
+def _validate_suspension(p: Pack, bad) -> None:
+    """validate_pack's suspension checks: finite triples, a unique u_ddot root, a restoring stiffness."""
+    s = p.suspension
+    for name in "abc":
+        v = getattr(s, name)
+        if len(v) != 3 or not all(isinstance(x, float) and math.isfinite(x) for x in v):
+            bad(f"[suspension] {name} = {list(v)!r}", "expected 3 finite numbers")
+    a1, a2, a3 = s.a
+    b1, b2, b3 = s.b
+    c1, c2, c3 = s.c
+    # Inertial terms: the ü solve has one root iff (m + c1) > 0, c2 >= 0, c3 >= 0 (strictly increasing cubic).
+    if p.mass_kg + c1 <= 0:
+        bad(f"[suspension] c1 = {c1} kg", f"m + c1 = {p.mass_kg + c1:g} kg must be > 0, else ü is not unique")
+    if c2 < 0:
+        bad(f"[suspension] c2 = {c2} kg s^2/m", "must be >= 0, else the implicit ü equation can have several roots")
+    if c3 < 0:
+        bad(f"[suspension] c3 = {c3} kg s^4/m^2", "must be >= 0, else the implicit ü equation can have several roots")
+    # Elastic: stiffness dF/du = a1 + 2 a2 |u| + 3 a3 u^2 > 0 for all u (one static equilibrium, restoring force).
+    if a1 <= 0:
+        bad(f"[suspension] a1 = {a1} N/m", "must be > 0: the suspension must resist small displacements")
+    if a3 < 0:
+        bad(f"[suspension] a3 = {a3} N/m^3", "must be >= 0, else the suspension softens to a negative stiffness")
+    if a2 < 0 and a2 * a2 >= 3 * a1 * a3:
+        bad(f"[suspension] a2 = {a2} N/m^2", "with this a1, a3 the stiffness a1 + 2 a2|u| + 3 a3 u^2 turns negative")
+
+
+def _validate_damping(b, bad) -> None:
+    """validate_pack's damping checks (the last it makes)."""
+    b1, b2, b3 = b
+    # Damping: dissipated power u_dot * F_pd = u_dot^2 (b1 + b2|u_dot| + b3 u_dot^2) >= 0 for all u_dot.
+    if b1 < 0:
+        bad(f"[suspension] b1 = {b1} N s/m", "must be >= 0: negative damping adds energy")
+    if b3 < 0:
+        bad(f"[suspension] b3 = {b3} N s^3/m^3", "must be >= 0: negative damping adds energy at speed")
+    if b2 < 0 and b2 * b2 > 4 * b1 * b3:
+        bad(f"[suspension] b2 = {b2} N s^2/m^2", "with this b1, b3 the damping force reverses at some speed")
+
+
+
 def validate_pack(p: Pack) -> None:
     """Refuse parameter sets that are unphysical or make the ü solve non-unique; one line saying which and why."""
     src = p.source
@@ -229,28 +268,8 @@ def validate_pack(p: Pack) -> None:
     if np.abs(d).max() > 2.0 or np.linalg.norm(d) > 2.0:  # (the max first: no overflow)
         bad(f"[pack] com_offset_m = {d.tolist()}", "pack CoM more than 2 m from the trunk CoM; expected metres")
 
-    s = p.suspension
-    for name in "abc":
-        v = getattr(s, name)
-        if len(v) != 3 or not all(isinstance(x, float) and math.isfinite(x) for x in v):
-            bad(f"[suspension] {name} = {list(v)!r}", "expected 3 finite numbers")
-    a1, a2, a3 = s.a
-    b1, b2, b3 = s.b
-    c1, c2, c3 = s.c
-    # Inertial terms: the ü solve has one root iff (m + c1) > 0, c2 >= 0, c3 >= 0 (strictly increasing cubic).
-    if p.mass_kg + c1 <= 0:
-        bad(f"[suspension] c1 = {c1} kg", f"m + c1 = {p.mass_kg + c1:g} kg must be > 0, else ü is not unique")
-    if c2 < 0:
-        bad(f"[suspension] c2 = {c2} kg s^2/m", "must be >= 0, else the implicit ü equation can have several roots")
-    if c3 < 0:
-        bad(f"[suspension] c3 = {c3} kg s^4/m^2", "must be >= 0, else the implicit ü equation can have several roots")
-    # Elastic: stiffness dF/du = a1 + 2 a2 |u| + 3 a3 u^2 > 0 for all u (one static equilibrium, restoring force).
-    if a1 <= 0:
-        bad(f"[suspension] a1 = {a1} N/m", "must be > 0: the suspension must resist small displacements")
-    if a3 < 0:
-        bad(f"[suspension] a3 = {a3} N/m^3", "must be >= 0, else the suspension softens to a negative stiffness")
-    if a2 < 0 and a2 * a2 >= 3 * a1 * a3:
-        bad(f"[suspension] a2 = {a2} N/m^2", "with this a1, a3 the stiffness a1 + 2 a2|u| + 3 a3 u^2 turns negative")
+    _validate_suspension(p, bad)
+    a1 = p.suspension.a[0]
     labels = [k for k, _ in p.markers_m]
     if len(set(labels)) != len(labels):
         dup = next(k for k in labels if labels.count(k) > 1)
@@ -274,14 +293,7 @@ def validate_pack(p: Pack) -> None:
         sv = np.linalg.svd(X, compute_uv=False)
         if sv[1] < 1e-3:
             bad("[pack.markers]", "markers are (nearly) collinear: the pack orientation is undetermined")
-    # Damping: dissipated power u_dot * F_pd = u_dot^2 (b1 + b2|u_dot| + b3 u_dot^2) >= 0 for all u_dot.
-    if b1 < 0:
-        bad(f"[suspension] b1 = {b1} N s/m", "must be >= 0: negative damping adds energy")
-    if b3 < 0:
-        bad(f"[suspension] b3 = {b3} N s^3/m^3", "must be >= 0: negative damping adds energy at speed")
-    if b2 < 0 and b2 * b2 > 4 * b1 * b3:
-        bad(f"[suspension] b2 = {b2} N s^2/m^2", "with this b1, b3 the damping force reverses at some speed")
-
+    _validate_damping(p.suspension.b, bad)
 
 # --------------------------------------------------------------------------------------------- TOML file
 _PACK_KEYS = {"mass_kg", "inertia_kgm2", "com_offset_m"}
