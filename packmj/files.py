@@ -1,11 +1,20 @@
-"""Files: atomic all-or-nothing writes, strict JSON, TOML reading, output names that never clobber an input."""
+"""Files: atomic all-or-nothing writes, strict JSON, TOML reading, output names that never clobber an input.
+
+Outputs go only to regular files or new names (a symbolic link is written through to the file it names, and stays
+a link); a folder, device, FIFO or socket is refused. An interruption (:func:`interrupt`, which the CLI's SIGINT and
+SIGTERM handlers call) never leaves a temporary file or half of an all-or-nothing set of outputs: the steps that
+must not be cut in two run in :func:`interrupts_held`.
+"""
 
 from __future__ import annotations
 
 import json
 import os
+import stat
 import tempfile
+import threading
 import tomllib
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -30,10 +39,6 @@ def json_safe(o):
     return o
 
 
-def _umask_mode() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return 0o666 & ~mask
 
 
 def check_not_inputs(outputs, inputs) -> None:
@@ -72,6 +77,136 @@ def read_json_object(p: Path) -> dict:
     return d
 
 
+# -- interruption -------------------------------------------------------------------------------------------------
+
+
+class _Interruption:
+    """The run's interruption (main thread only): the first one delivered, the one waiting for the end of the held
+    section the run is in, and how deeply held sections are nested."""
+
+    first: BaseException | None = None
+    pending: BaseException | None = None
+    depth = 0
+
+
+_RUN = _Interruption()
+
+
+def _in_main_thread() -> bool:
+    return threading.current_thread() is threading.main_thread()
+
+
+def interrupt(exc: BaseException) -> None:
+    """Interrupt the run with ``exc`` (a signal handler's call): raised now, or, inside :func:`interrupts_held`, when
+    the outermost held section ends. Remembered, so that :func:`raise_if_interrupted` raises it again where a
+    library swallowed it."""
+    if _RUN.first is None:
+        _RUN.first = exc
+    if _RUN.depth:
+        _RUN.pending = _RUN.pending or exc
+        return
+    raise exc
+
+
+def raise_if_interrupted() -> None:
+    """Raise the run's interruption again (a new exception of its type) if one was delivered."""
+    if _RUN.first is not None and _in_main_thread():
+        raise type(_RUN.first)()
+
+
+def reset_interruption() -> None:
+    """Forget the run's interruption (the CLI, at the start and end of a command)."""
+    _RUN.first = _RUN.pending = None
+
+
+@contextmanager
+def interrupts_held():
+    """A section :func:`interrupt` does not cut: an interruption inside it is raised when it ends (main thread; in
+    other threads, where signal handlers never run, nothing is held)."""
+    main = _in_main_thread()
+    if main:
+        _RUN.depth += 1
+    try:
+        yield
+    finally:
+        if main:
+            _RUN.depth -= 1
+            if not _RUN.depth and _RUN.pending is not None:
+                pending, _RUN.pending = _RUN.pending, None
+                raise pending
+
+
+# -- output paths ---------------------------------------------------------------------------------------------------
+
+_KINDS = ((stat.S_ISDIR, "a folder"), (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+          (stat.S_ISFIFO, "a FIFO (named pipe)"), (stat.S_ISSOCK, "a socket"), (stat.S_ISLNK, "a symbolic link"),
+          (stat.S_ISREG, "a regular file"))
+
+
+def file_kind(mode: int) -> str:
+    """What a file of this ``st_mode`` is, in words ("a regular file", "a folder", "a FIFO (named pipe)", ...)."""
+    return next((name for test, name in _KINDS if test(mode)), "a special file")
+
+
+def output_target(path: str | Path) -> Path:
+    """The file an output path writes: the path itself (a regular file or a new name), or, for a symbolic link,
+    the file it names (written through; the link stays a link). Anything else — a folder, a device, a FIFO, a
+    socket, a link to one of them or a link that never resolves — is a PackmjError naming it."""
+    p = Path(path)
+    expected = "expected a regular file or a new file name"
+    try:
+        mode = os.lstat(p).st_mode
+    except FileNotFoundError:
+        return p
+    except OSError as e:
+        raise PackmjError(f"{p}: cannot check the output path ({e.strerror or e}); {expected}") from None
+    if stat.S_ISREG(mode):
+        return p
+    if not stat.S_ISLNK(mode):
+        raise PackmjError(f"{p}: is {file_kind(mode)}; {expected}")
+    target = Path(os.path.realpath(p))
+    try:
+        mode = os.lstat(target).st_mode
+    except FileNotFoundError:
+        return target  # a link to a new file: the file is created, the link resolves from then on
+    except OSError as e:
+        raise PackmjError(f"{p}: links to {target}, which cannot be checked ({e.strerror or e}); {expected}") from None
+    if stat.S_ISLNK(mode):
+        raise PackmjError(f"{p}: is a symbolic link that does not resolve (a loop); {expected}")
+    if not stat.S_ISREG(mode):
+        raise PackmjError(f"{p}: links to {target}, {file_kind(mode)}; expected a link to a regular file")
+    return target
+
+
+def writable_target(path: str | Path) -> Path:
+    """:func:`output_target`, whose folder must exist."""
+    target = output_target(path)
+    if not target.parent.exists():
+        raise PackmjError(f"{path}: output folder {target.parent} does not exist")
+    return target
+
+
+def _still_writable(path: Path, target: Path) -> None:
+    """Right before the rename: the target is still a regular file or absent (not swapped for a special file)."""
+    try:
+        mode = os.lstat(target).st_mode
+    except FileNotFoundError:
+        return
+    if not stat.S_ISREG(mode):
+        raise PackmjError(f"{path}: became {file_kind(mode)} while the outputs were written; expected a regular "
+                          "file or a new file name (nothing written)")
+
+
+def _umask_mode() -> int:
+    with interrupts_held():  # the umask is set back before an interruption can leave it at 0
+        mask = os.umask(0)
+        os.umask(mask)
+    return 0o666 & ~mask
+
+
+# -- atomic writes --------------------------------------------------------------------------------------------------
+
+
 def write_atomic(path: str | Path, write) -> None:
     """Call ``write(tmp_path)`` then rename onto ``path``: readers never see a partial file."""
     write_all_atomic({path: write})
@@ -80,28 +215,34 @@ def write_atomic(path: str | Path, write) -> None:
 def write_all_atomic(writers: dict) -> None:
     """Write several files all-or-nothing: each ``writers[path](tmp_path)`` writes a temporary file beside its
     target; only when every one succeeded are they renamed onto the targets (created with the umask's mode).
-    Any failure removes the temporaries and leaves the targets as they were."""
+    Every path is checked first (:func:`output_target`: a symbolic link writes the file it names; a folder,
+    device, FIFO or socket is refused) and again right before the renames. Any failure or interruption removes
+    the temporaries and leaves the targets as they were; the renames are never cut by an interruption."""
+    raise_if_interrupted()
+    targets = {path: writable_target(path) for path in writers}  # every path refused before anything is made
     tmps, path = [], None
     try:
         for path, write in writers.items():
-            path = Path(path)
-            if path.parent and not path.parent.exists():
-                raise PackmjError(f"{path}: output folder {path.parent} does not exist")
-            if path.is_dir():
-                raise PackmjError(f"{path}: is a folder; expected a file name to write")
-            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-            os.close(fd)
-            tmps.append((tmp, path))
+            target = targets[path]
+            with interrupts_held():  # a temporary exists only once it is listed for removal
+                fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+                tmps.append((tmp, target))
+                os.close(fd)
             write(tmp)
             os.chmod(tmp, _umask_mode())
-        for tmp, path in tmps:
-            os.replace(tmp, path)
-        tmps = []
+        raise_if_interrupted()  # an interruption a writer's library swallowed still stops the run here
+        with interrupts_held():  # every rename, or none
+            for (_, target), path in zip(tmps, writers):
+                _still_writable(Path(path), target)
+            for tmp, target in tmps:
+                os.replace(tmp, target)
+            tmps = []
     except OSError as e:
         raise PackmjError(f"{path or e.filename or 'output'}: cannot write ({e.strerror or e})") from None
     finally:
-        for tmp, _ in tmps:
-            Path(tmp).unlink(missing_ok=True)
+        with interrupts_held():
+            for tmp, _ in tmps:
+                Path(tmp).unlink(missing_ok=True)
 
 
 def read_toml(path: str | Path, what: str) -> dict:
