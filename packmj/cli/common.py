@@ -9,34 +9,54 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
+import stat
 from dataclasses import replace
 from pathlib import Path
 
 from packmj.engines.simulate import ENGINES
 from packmj.errors import PackmjError
+from packmj.files import file_kind, interrupts_held, output_target, writable_target
 from packmj.lab.markermap import load_marker_map
 from packmj.model.pack import load_pack
 
 # -- output paths ---------------------------------------------------------------------------------------------
 
 
+#: What ``-`` as an output says: packmj writes whole files (renamed into place when complete), never a stream.
+_NO_STDOUT = "-: standard output is not an output of packmj (outputs are whole files); expected {}"
+
+
 def output_path(path: str) -> Path:
-    """An output file in an existing folder (not a folder itself)."""
+    """An output file, checked before any work: a regular file or a new name in an existing folder, or a symbolic
+    link to one (written through: the file it names is replaced, the link stays); ``-``, a folder, a device, a
+    FIFO or a socket is refused, naming the path and what was expected."""
+    if str(path) == "-":
+        raise PackmjError(_NO_STDOUT.format("a file name (./- for a file named -)"))
     p = Path(path)
-    if not p.parent.exists():
-        raise PackmjError(f"{p}: output folder {p.parent} does not exist")
-    if p.is_dir():
-        raise PackmjError(f"{p}: is a folder; expected an output file name")
+    writable_target(p)
     return p
 
 
 def output_dir(path: str) -> Path:
-    """An output folder: existing, or created if its parent exists (only after the inputs were read)."""
+    """An output folder: existing (or a link to one), or created if its parent exists (only after the inputs were
+    read); ``-``, a file, a device, a FIFO, a socket or a broken link is refused."""
+    if str(path) == "-":
+        raise PackmjError(_NO_STDOUT.format("an output folder"))
     p = Path(path)
-    if p.exists() and not p.is_dir():
-        raise PackmjError(f"{p}: exists and is not a folder; expected an output folder")
-    if not p.exists() and not p.parent.exists():
-        raise PackmjError(f"{p}: parent folder {p.parent} does not exist")
+    try:
+        mode = os.stat(p).st_mode
+    except FileNotFoundError:
+        if os.path.lexists(p):
+            raise PackmjError(f"{p}: is a symbolic link to nothing; expected an output folder") from None
+        if not p.parent.exists():
+            raise PackmjError(f"{p}: parent folder {p.parent} does not exist") from None
+        return p
+    except OSError as e:
+        raise PackmjError(f"{p}: cannot check the output folder ({e.strerror or e}); expected an output folder") \
+            from None
+    if not stat.S_ISDIR(mode):
+        raise PackmjError(f"{p}: exists and is {file_kind(mode)}, not a folder; expected an output folder")
     return p
 
 
@@ -45,28 +65,42 @@ def rrd_path(path: str, out_dir: Path | None = None) -> Path:
     p = Path(path)
     if out_dir is None or p.parent.resolve() != out_dir.resolve():
         p = output_path(path)
+    else:
+        output_target(p)  # the folder may be made later; the file must not be a special one
     if p.suffix.lower() != ".rrd":
         raise PackmjError(f"--rrd {p}: expected a rerun recording file name ending in .rrd")
     return p
 
 
 class NewDir:
-    """Create an output folder for writing; remove it again if it was new and the writing failed."""
+    """Create an output folder for writing; remove it again if it was new and the writing failed or was
+    interrupted."""
 
     def __init__(self, p: Path):
         self.p, self.created = p, not p.exists()
 
     def __enter__(self):
-        self.p.mkdir(exist_ok=True)
+        try:
+            with interrupts_held():
+                self.p.mkdir(exist_ok=True)
+        except BaseException:  # an interruption held over the mkdir: not inside the with block, so clean up here
+            self._remove()
+            raise
         return self.p
 
     def __exit__(self, exc_type, exc, tb):
-        if exc_type is not None and self.created:
+        if exc_type is not None:
+            self._remove()
+        return False
+
+    def _remove(self) -> None:
+        if not self.created:
+            return
+        with interrupts_held():
             try:
                 self.p.rmdir()
             except OSError:
                 pass
-        return False
 
 
 # -- option values ----------------------------------------------------------------------------------------------
