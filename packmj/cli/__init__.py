@@ -5,15 +5,25 @@ One module per command (or family of commands), each with ``register(subparsers)
 inspect), :mod:`~packmj.cli.report`, :mod:`~packmj.cli.view`, :mod:`~packmj.cli.discover`,
 :mod:`~packmj.cli.synth`, :mod:`~packmj.cli.rig` (rig simulate, identify rig, identify gait) and
 :mod:`~packmj.cli.demo`; :mod:`~packmj.cli.common` holds what they share (option groups, path checks).
+
+:func:`main` handles SIGINT and SIGTERM while a command runs: either signal interrupts the run by an exception
+(``KeyboardInterrupt``, :class:`Terminated`) that unwinds it, every temporary file is removed (``packmj.files``),
+earlier outputs stay as they were, and the user reads one line ``packmj: interrupted``; exit code 130 (SIGINT) or
+143 (SIGTERM).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import signal
 import sys
+import threading
+from contextlib import contextmanager
 
 from packmj.cli import demo, discover, replay, report, rig, simulate, synth, view
 from packmj.errors import PackmjError
+from packmj.files import interrupt, reset_interruption
 from packmj.version import __version__
 
 #: The command modules, in the order ``packmj --help`` lists their commands.
@@ -37,30 +47,145 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+class Terminated(BaseException):
+    """SIGTERM: ends the run as ``KeyboardInterrupt`` (SIGINT) does. A ``BaseException``, so that no
+    ``except Exception`` in packmj or a library stops it."""
+
+
+#: The exceptions that interrupt a run, and its exit code for each: 128 + the signal's number.
+INTERRUPT_EXIT = {KeyboardInterrupt: 128 + signal.SIGINT, Terminated: 128 + signal.SIGTERM}
+_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+_INTERRUPTED = "packmj: interrupted"
+
+
+class _Signals:
+    """The signals the current run received (numbers, in order), and whether it said ``packmj: interrupted``."""
+
+    received: list[int] = []
+    said = False
+
+
+def _on_signal(signum, frame) -> None:
+    """While the command runs: interrupt it (at once, or when the held step under way ends: packmj.files)."""
+    _Signals.received.append(signum)
+    interrupt(KeyboardInterrupt() if signum == signal.SIGINT else Terminated())
+
+
+def _note_signal(signum, frame) -> None:
+    """After the command, before main returns: noted (main says so), not raised."""
+    _Signals.received.append(signum)
+
+
+def _on_signal_at_exit(signum, frame) -> None:
+    """After main returned to ``python -m packmj``/the ``packmj`` script, while Python shuts down: one line and
+    the exit code at once (unless the run already said it was interrupted)."""
+    if _Signals.said:
+        return
+    _Signals.said = True
+    try:
+        sys.stdout.flush()
+    except (OSError, RuntimeError, ValueError):
+        pass
+    os.write(2, f"{_INTERRUPTED}\n".encode())
+    os._exit(128 + signum)
+
+
+def _quiet_unraisable(hook):
+    """sys.unraisablehook that drops an interruption raised where Python can only print it (a ctypes callback, a
+    ``__del__``): the run stops at its next check instead (packmj.files.raise_if_interrupted, or main)."""
+    def quiet(u) -> None:
+        if not (_Signals.received and isinstance(u.exc_value, tuple(INTERRUPT_EXIT))):
+            hook(u)
+    return quiet
+
+
+@contextmanager
+def _signals_handled(for_process: bool):
+    """SIGINT and SIGTERM interrupt the run inside the block; afterwards the previous handlers are back (main called
+    in-process), or, for the process's own run, :func:`_on_signal_at_exit` covers Python's shutdown."""
+    if threading.current_thread() is not threading.main_thread():  # signal handlers can be set only there
+        yield
+        return
+    previous = {s: signal.getsignal(s) for s in _SIGNALS}
+    hook = sys.unraisablehook
+    _Signals.received, _Signals.said = [], False
+    reset_interruption()
+    sys.unraisablehook = _quiet_unraisable(hook)
+    try:
+        for s in _SIGNALS:
+            if previous[s] != signal.SIG_IGN:  # an ignored signal stays ignored (a background job's SIGINT)
+                signal.signal(s, _on_signal)
+        yield
+    finally:
+        for s in _SIGNALS:
+            old = previous[s] if previous[s] is not None else signal.SIG_DFL
+            signal.signal(s, _on_signal_at_exit if for_process and old != signal.SIG_IGN else old)
+        sys.unraisablehook = hook
+        reset_interruption()
+
+
+def _note_signals_only() -> None:
+    if threading.current_thread() is threading.main_thread():
+        for s in _SIGNALS:
+            if signal.getsignal(s) == _on_signal:
+                signal.signal(s, _note_signal)
+
+
+def _command(argv: list[str] | None) -> int:
+    """Parse and run the command; bad input (PackmjError, OSError) is one line and exit code 2, unless the run was
+    interrupted (then it is a consequence of the interruption: raised, for main to say so)."""
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except PackmjError as e:
+        if _Signals.received:
+            raise
+        print(f"packmj: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        if _Signals.received:
+            raise
+        print(f"packmj: error: {e.filename or ''}: {e.strerror or e}", file=sys.stderr)
+        return 2
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one ``packmj`` command.
 
     Parameters
     ----------
     argv : list of str, optional
-        The arguments after ``packmj`` (default: ``sys.argv[1:]``).
+        The arguments after ``packmj`` (default: ``sys.argv[1:]``, the process's own command line).
 
     Returns
     -------
     int
         The exit code: the command's (0: done), or 2 when the input is bad (a :class:`~packmj.errors.PackmjError`
-        or an ``OSError``, said in one line ``packmj: error: ...`` on stderr). Usage errors exit through argparse
-        (``SystemExit`` 2) as usual.
+        or an ``OSError``, said in one line ``packmj: error: ...`` on stderr), or 130 / 143 when SIGINT / SIGTERM
+        (or a ``KeyboardInterrupt`` / :class:`Terminated`) interrupted it (one line ``packmj: interrupted``; no
+        temporary file left, earlier outputs as they were). Usage errors exit through argparse (``SystemExit`` 2)
+        as usual. The signal handlers are those of before when main returns; with ``argv`` None (the ``packmj``
+        program) a signal while Python shuts down still ends as interrupted.
     """
-    args = build_parser().parse_args(argv)
-    try:
-        return args.func(args)
-    except PackmjError as e:
-        print(f"packmj: error: {e}", file=sys.stderr)
-        return 2
-    except OSError as e:
-        print(f"packmj: error: {e.filename or ''}: {e.strerror or e}", file=sys.stderr)
-        return 2
+    stopped = None
+    with _signals_handled(for_process=argv is None):
+        try:
+            try:
+                code = _command(argv)
+            finally:
+                _note_signals_only()  # the command is over: a signal from here on is noted, not raised
+        except tuple(INTERRUPT_EXIT) as e:
+            stopped = e
+        except Exception:
+            if not _Signals.received:  # not a library's failure on the way out of an interruption
+                raise
+        if _Signals.received or stopped is not None:
+            _Signals.said = True
+            print(_INTERRUPTED, file=sys.stderr)
+            if _Signals.received:
+                return 128 + _Signals.received[0]
+            return INTERRUPT_EXIT[KeyboardInterrupt if isinstance(stopped, KeyboardInterrupt) else Terminated]
+    return code
 
 
 if __name__ == "__main__":  # pragma: no cover
