@@ -194,3 +194,16 @@ def test_map_forward_axis_contradicted_by_the_walking_is_warned(virtual_trial, c
     assert any("[lab] forward = '-X' but the trunk travels +X" in w for w in tr.warnings), tr.warnings
     ok = load_trial(v / "trial.c3d", load_marker_map(v / "markers.toml"))
     assert not any("[lab] forward" in w for w in ok.warnings)
+
+
+def test_trunk_table_over_the_row_limit_refused_before_parsing(lab, capfd, monkeypatch):
+    """The row count comes from the file's size (CSV) or metadata (Parquet) before pandas parses it (the 10-million
+    row case in full: scripts/bench_huge_input.py)."""
+    from packmj.model import trunk
+
+    pd.read_csv("g.csv").to_parquet("g.parquet")
+    monkeypatch.setattr(trunk, "MAX_TABLE_ROWS", 50)
+    monkeypatch.setattr(trunk.pd, "read_csv", lambda *a, **k: pytest.fail("parsed a table over the limit"))
+    refused(capfd, ["simulate", "g.csv", "--pack", "p.toml", "--out", "o.csv"], r"about 2\d\d rows; a trunk table "
+            r"may have at most 50")
+    refused(capfd, ["simulate", "g.parquet", "--pack", "p.toml", "--out", "o.csv"], r"about 2\d\d rows")

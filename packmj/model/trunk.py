@@ -21,9 +21,10 @@ from scipy.spatial.transform import Rotation, RotationSpline
 
 from packmj.errors import PackmjError
 
-#: Most rows of a table packmj reads or writes (trunk poses, rig data): at one integration step a row, the
-#: engines' step limit (packmj.engines.base.MAX_STEPS); longer walks are split into several tables.
-MAX_TABLE_ROWS = 10_000_000
+#: Most rows of a table packmj reads or writes (trunk poses, rig data): 5.5 h at 100 Hz, 33 min at 1 kHz. A row
+#: costs the engines ~2 kB of memory; longer walks are split into several tables. A longer table is refused from
+#: its size before it is parsed.
+MAX_TABLE_ROWS = 2_000_000
 TRUNK_COLUMNS = (
     "time_s",
     "trunk_pos_x_m",
@@ -244,6 +245,22 @@ def _validate(t, p, q, source):
                           f"(dot product {dots[i]:.3f}); expected a sign-continuous quaternion series")
 
 
+def _row_count_estimate(path: Path, suffix: str) -> float:
+    """Rows of a table without parsing it: a Parquet file's metadata; for text, the file size over the mean length
+    of its first data lines (exact for short files)."""
+    if suffix in (".parquet", ".pq"):
+        import pyarrow.parquet as pq
+
+        return float(pq.ParquetFile(path).metadata.num_rows)
+    size = path.stat().st_size
+    with open(path, "rb") as fh:
+        head = fh.read(1 << 16)
+    lines = [ln for ln in head.split(b"\n")[1:-1] if ln.strip() and not ln.lstrip().startswith(b"#")]
+    if len(head) < (1 << 16) or not lines:
+        return float(len(lines))
+    return size / (sum(len(ln) + 1 for ln in lines) / len(lines))
+
+
 def read_trunk_table(path: str | Path, *, periodic: bool = False) -> TrunkMotion:
     """Read a trunk pose table (CSV or Parquet) with exactly the columns TRUNK_COLUMNS.
 
@@ -273,6 +290,10 @@ def read_trunk_table(path: str | Path, *, periodic: bool = False) -> TrunkMotion
     path = Path(path)
     suffix = path.suffix.lower()
     try:
+        n_rows = _row_count_estimate(path, suffix)
+        if n_rows > MAX_TABLE_ROWS:
+            raise PackmjError(f"{path}: about {n_rows:.3g} rows; a trunk table may have at most {MAX_TABLE_ROWS:,} "
+                              "(split the walk into several tables)")
         if suffix in (".parquet", ".pq"):
             df = pd.read_parquet(path)
         elif suffix in (".csv", ".txt"):
