@@ -252,6 +252,8 @@ def read_toml(path: str | Path, what: str) -> dict:
         text = path.read_text(encoding="utf-8")
     except OSError as e:
         raise PackmjError(f"{path}: cannot read {what} ({e.strerror})") from None
+    except UnicodeDecodeError as e:
+        raise PackmjError(f"{path}: not a text file (byte {e.start} is not UTF-8); expected a {what} in TOML") from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:

@@ -11,6 +11,7 @@ from importlib.resources import files
 import numpy as np
 import pandas as pd
 import pytest
+from datafiles import gait_file
 
 import packmj as pm
 from packmj.cli import main
@@ -207,3 +208,14 @@ def test_trunk_table_over_the_row_limit_refused_before_parsing(lab, capfd, monke
     refused(capfd, ["simulate", "g.csv", "--pack", "p.toml", "--out", "o.csv"], r"about 2\d\d rows; a trunk table "
             r"may have at most 50")
     refused(capfd, ["simulate", "g.parquet", "--pack", "p.toml", "--out", "o.csv"], r"about 2\d\d rows")
+
+
+def test_binary_pack_file_refused(lab, capfd):
+    (lab / "bin.toml").write_bytes(bytes(range(256)) * 4)
+    refused(capfd, ["simulate", "g.csv", "--pack", "bin.toml", "--out", "o.csv"], r"bin.toml: not a text file \(byte "
+            r"\d+ is not UTF-8\); expected a pack file in TOML")
+
+
+def test_binary_marker_map_refused(lab, capfd):
+    (lab / "bin.toml").write_bytes(b"\xff\xfe" + "[lab]\nup = '+Z'\n".encode("utf-16-le"))
+    refused(capfd, ["inspect", os.fspath(gait_file("walking2.c3d")), "--markers", "bin.toml"], r"bin.toml: not a text file")
