@@ -66,7 +66,7 @@ def test_gait_negative_rate_refused(lab, capfd):
 
 
 def test_gait_huge_cycle_count_refused_before_allocating(lab, capfd):
-    refused(capfd, ["gait", "x.csv", "--cycles", "100000000"], r"samples \(limit 1e\+07\)", "x.csv")
+    refused(capfd, ["gait", "x.csv", "--cycles", "100000000"], r"samples \(limit 2e\+06\)", "x.csv")
 
 
 def test_rig_simulate_huge_period_count_refused_before_allocating(lab, capfd):
@@ -219,3 +219,18 @@ def test_binary_pack_file_refused(lab, capfd):
 def test_binary_marker_map_refused(lab, capfd):
     (lab / "bin.toml").write_bytes(b"\xff\xfe" + "[lab]\nup = '+Z'\n".encode("utf-16-le"))
     refused(capfd, ["inspect", os.fspath(gait_file("walking2.c3d")), "--markers", "bin.toml"], r"bin.toml: not a text file")
+
+
+@pytest.mark.parametrize("argv, said", [
+    (["gait", "x.csv", "--cycels", "3"], r"unrecognized arguments: --cycels 3"),
+    (["frobnicate"], r"invalid choice: 'frobnicate'"),
+    (["replay"], r"packmj replay: the following arguments are required"),
+    (["gait", "x.csv", "--cycles", "three"], r"argument --cycles: invalid int value: 'three'"),
+])
+def test_mistyped_option_is_one_line_not_the_usage(lab, capfd, argv, said):
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 2
+    err = capfd.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and err.startswith("packmj: error: "), err
+    assert re.search(said, err), err

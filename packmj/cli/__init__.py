@@ -30,6 +30,14 @@ from packmj.version import __version__
 COMMANDS = (simulate, replay, report, view, discover, synth, rig, demo)
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """argparse with packmj's error contract: a mistyped command line is one ``packmj: error:`` line and exit 2
+    (argparse would print the usage first); the subcommands' parsers are of this class too."""
+
+    def error(self, message: str):
+        self.exit(2, f"packmj: error: {self.prog}: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``packmj`` argument parser, with every command's subparser.
 
@@ -38,7 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
     argparse.ArgumentParser
         Parsed arguments carry ``func``, the command's ``cmd_*`` function, which takes them.
     """
-    p = argparse.ArgumentParser(prog="packmj", description="Backpack-bearer interaction forces during walking "
+    p = OneLineParser(prog="packmj", description="Backpack-bearer interaction forces during walking "
                                 "(Ren, Jones & Howard 2013) computed with MuJoCo from trunk motion.")
     p.add_argument("--version", action="version", version=f"packmj {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
