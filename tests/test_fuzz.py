@@ -588,7 +588,7 @@ def _zero_rig_channels(rig: bytes) -> bytes:
     """The rig file with acc_mannequin, acc_pack and load_cell all 0 (header kept)."""
     out = []
     for line in rig.decode().splitlines(keepends=True):
-        if line.startswith("#") or line.startswith("run,"):
+        if line.startswith(("#", "run,")):
             out.append(line)
         else:
             cells = line.rstrip("\n").split(",")
