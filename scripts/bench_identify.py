@@ -29,6 +29,8 @@ TARGET_SCALING_RATIO = 4.4
 TARGET_48_RUNS_S = 1.0
 
 REPEATS = 3
+#: Repeats of the scaling measurement (its runs are short; the best of more is steadier under load).
+SCALING_REPEATS = 7
 
 
 def best_of(fn, n=None):
@@ -49,15 +51,22 @@ def grid_runs(n_runs: int) -> list[tuple[float, float]]:
     return default_runs(tuple(float(f) for f in 0.5 + (6.0 / n_f) * np.arange(n_f)))
 
 
-def scaling(pack, t_12_s: float, n_runs: int) -> None:
-    """Print the noise-free harmonic identification's time for n_runs grid runs and its ratio to 12 runs."""
+def scaling(pack, clean, n_runs: int, repeats: int) -> None:
+    """Print the noise-free harmonic identification's time for n_runs grid runs and its ratio to the 12 default
+    runs' (``clean``), each the best of ``repeats``, the two timed alternately (so both see the same load)."""
     many = simulate_rig(pack, grid_runs(n_runs))
-    t_n, fit = best_of(lambda: identify_rig_harmonic(many))
-    ratio = t_n / t_12_s
+    times, fit = {12: [], n_runs: []}, None
+    for _ in range(repeats):
+        for n, data in ((12, clean), (n_runs, many)):
+            t0 = time.perf_counter()
+            fit = identify_rig_harmonic(data)
+            times[n].append(time.perf_counter() - t0)
+    t_12, t_n = min(times[12]), min(times[n_runs])
+    ratio = t_n / t_12
     print(f"harmonic balance, noise-free, {n_runs} runs ({len(fit.poorly_determined)} poorly determined): "
-          f"{t_n:.2f} s; /target = {t_n / TARGET_48_RUNS_S:.2f}" + ("" if n_runs == 48 else " (target for 48 runs)"))
-    print(f"harmonic balance scaling: {n_runs}-run / 12-run time ratio = {ratio:.2f} (runs ratio {n_runs / 12:g}); "
-          f"/target = {ratio / (TARGET_SCALING_RATIO * n_runs / 48):.2f}")
+          f"{t_n:.3f} s; /target = {t_n / TARGET_48_RUNS_S:.2f}" + ("" if n_runs == 48 else " (target for 48 runs)"))
+    print(f"harmonic balance scaling: {n_runs}-run / 12-run time ratio = {ratio:.2f} ({t_n:.3f} s / {t_12:.3f} s; "
+          f"runs ratio {n_runs / 12:g}); /target = {ratio / (TARGET_SCALING_RATIO * n_runs / 48):.2f}")
 
 
 def main():
@@ -72,12 +81,12 @@ def main():
     t_sim, clean = best_of(lambda: simulate_rig(pack))
     noisy = simulate_rig(pack, setup=RigSetup(noise=0.01, seed=1))
     print(f"rig simulation, 12 runs (4 recorded periods each, 500 Hz): {t_sim:.3f} s")
-    t_hb, hb = best_of(lambda: identify_rig_harmonic(clean))
-    print(f"harmonic balance, noise-free (nothing poorly determined): {t_hb:.2f} s; /target = {t_hb / TARGET_S:.2f}")
-    scaling(pack, t_hb, n_many)
+    t_hb, _ = best_of(lambda: identify_rig_harmonic(clean))
+    print(f"harmonic balance, noise-free (nothing poorly determined): {t_hb:.3f} s; /target = {t_hb / TARGET_S:.3f}")
+    scaling(pack, clean, n_many, 2 if quick else SCALING_REPEATS)
     t_hbn, hbn = best_of(lambda: identify_rig_harmonic(noisy))
     print(f"harmonic balance, 1 % noise, with the extra-run recommendation ({len(hbn.poorly_determined)} poorly "
-          f"determined): {t_hbn:.2f} s; /target = {t_hbn / TARGET_S:.2f}")
+          f"determined): {t_hbn:.3f} s; /target = {t_hbn / TARGET_S:.3f}")
     t_td, td = best_of(lambda: identify_rig_time_domain(noisy, start=hbn), n=1)
     print(f"time-domain least squares from it, 1 % noise ({td.info['evaluations']} evaluations): {t_td:.2f} s; "
           f"/target = {t_td / TARGET_S:.2f}")

@@ -8,6 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import scipy.linalg
+from scipy.optimize import least_squares
 from datafiles import gait_file, shared_file
 
 import packmj as pm
@@ -23,6 +24,7 @@ from packmj.workflows.identify import (
     identify_rig_time_domain,
     simulate_gait,
 )
+from packmj.workflows.identify import harmonics as identify_harmonics
 from packmj.workflows.identify import rig as identify_rig
 from packmj.workflows.rig import RigData, RigSetup, read_rig_data, simulate_rig, write_rig_data
 from packmj.workflows.synth import (
@@ -40,6 +42,8 @@ TRUTH = pm.default_pack()
 TT = theta_of(TRUTH.suspension)
 #: a starting/base pack far from the truth in every suspension parameter
 BASE = replace(TRUTH, suspension=pm.Suspension(a=(3500.0, 5e3, 5e4), b=(80.0, 10.0, 1.0), c=(0.5, 0.01, 0.0005)))
+#: a suspension with a3, b3, c2 and c3 zero, at their bound: with noise some of their estimates end on it
+AT_BOUND = replace(TRUTH, suspension=pm.Suspension(a=(4500.0, 1e4, 0.0), b=(120.0, 30.0, 0.0), c=(0.8, 0.0, 0.0)))
 
 
 def w1(name: str) -> Path:
@@ -151,19 +155,20 @@ def test_fft_harmonic_fit_equals_the_dense_least_squares(monkeypatch, noise, per
     """The rig's harmonic fit by the FFT of whole periods gives today's dense least-squares estimates within
     1e-6: per run the coefficients of both accelerometers (relative to the run's largest), the noise SDs and the
     kept harmonics, and the identified parameters, SDs and offsets. The 1, 2 and 4 Hz records are whole periods
-    at 500 Hz (the FFT), the 3.5 Hz one is not (e.g. 572 samples, 4.004 periods: dense least squares); with 3
-    periods the halves of the records (the periodicity check) are not whole periods either; records that do not
+    at 500 Hz (the FFT), the 3.5 Hz one is not (e.g. 572 samples, 4.004 periods: the closed-form normal
+    equations of uniform samples); with 3 periods the halves of the records (the periodicity check, one
+    harmonic: dense least squares) are not whole periods either; records that do not
     start at t = 0 (t0_s) have their coefficients' phases referred to t = 0 as before."""
     runs = [(1.0, 0.02), (2.0, 0.02), (2.0, 0.008), (3.5, 0.01), (4.0, 0.008)]
     data = simulate_rig(TRUTH, runs, RigSetup(noise=noise, seed=3, record_periods=periods))
     data = replace(data, frame=data.frame.assign(time_s=data.frame["time_s"] + t0_s))
     ts = [(g["time_s"].to_numpy(), f) for _, f, _, g in data.runs()]
-    assert [identify_rig._whole_periods(t, f, 30) for t, f in ts] == [periods] * 3 + [0, periods]
-    half_whole = [identify_rig._whole_periods(t[: len(t) // 2], f, 1) for t, f in ts]
+    assert [identify_harmonics._whole_periods(t, f, 30) for t, f in ts] == [periods] * 3 + [0, periods]
+    half_whole = [identify_harmonics._whole_periods(t[: len(t) // 2], f, 1) for t, f in ts]
     assert half_whole == ([periods // 2] * 3 + [0, periods // 2] if periods % 2 == 0 else [0] * 5)
-    new_series, new_fit = identify_rig.rig_series(data), identify_rig_harmonic(data)
-    monkeypatch.setattr(identify_rig, "_fourier_fit", _dense_fourier_fit)
-    old_series, old_fit = identify_rig.rig_series(data), identify_rig_harmonic(data)
+    new_series, new_fit = identify_harmonics.rig_series(data), identify_rig_harmonic(data)
+    monkeypatch.setattr(identify_harmonics, "_fourier_fit", _dense_fourier_fit)
+    old_series, old_fit = identify_harmonics.rig_series(data), identify_rig_harmonic(data)
     for new, old in zip(new_series, old_series, strict=True):
         assert new.K == old.K == 30 and np.array_equal(new.keep, old.keep), new.run
         for a, b in ((new.acc_pack, old.acc_pack), (new.acc_rel, old.acc_rel)):
@@ -176,6 +181,86 @@ def test_fft_harmonic_fit_equals_the_dense_least_squares(monkeypatch, noise, per
     np.testing.assert_allclose(list(new_fit.nuisance["u_dc_m"].values()), list(old_fit.nuisance["u_dc_m"].values()),
                                rtol=1e-6, atol=0)
     assert new_fit.poorly_determined == old_fit.poorly_determined
+
+
+@pytest.mark.parametrize("n, f_hz, K, t0_s", [(667, 3.0, 30, 0.0), (2667, 0.75, 30, 12.345), (572, 3.5, 5, 3.0)])
+def test_uniform_harmonic_fit_equals_the_dense_least_squares(n, f_hz, K, t0_s):
+    """Uniform samples that are not whole periods: the closed-form normal equations (with one refinement step)
+    give the dense least-squares coefficients within 1e-12 of the largest, and the same residual norm within
+    1e-9; a record too short for its harmonics to be told apart (0.6 periods, K = 5) is left to the dense fit."""
+    t = t0_s + np.arange(n) / 500.0
+    y = np.random.default_rng(n).standard_normal((n, 2)) + np.sin(2 * np.pi * f_hz * t)[:, None]
+    X = identify_harmonics._harmonic_basis(t, 2 * np.pi * f_hz, K)
+    assert identify_harmonics._whole_periods(t, f_hz, K) == 0
+    dense = scipy.linalg.lstsq(X, y, lapack_driver="gelsy")[0]
+    fast = identify_harmonics._uniform_lstsq(X, y, t, f_hz, K)
+    np.testing.assert_allclose(fast, dense, rtol=0, atol=1e-12 * np.max(np.abs(dense)))
+    np.testing.assert_allclose(np.linalg.norm(y - X @ fast, axis=0), np.linalg.norm(y - X @ dense, axis=0), rtol=1e-9)
+    short = t[: int(0.6 * 500 / f_hz)]
+    X_short = identify_harmonics._harmonic_basis(short, 2 * np.pi * f_hz, 5)
+    assert identify_harmonics._uniform_lstsq(X_short, y[: len(short)], short, f_hz, 5) is None
+
+
+def _fd_fit_offsets(hb, u0, free, base):
+    """The outer fit over the run offsets as it was before its exact Jacobian (issue 13, part 7), kept here as the
+    reference: least_squares on the full residual with its finite-difference Jacobian, theta re-solved (bounded
+    least squares) at every evaluation."""
+    return least_squares(lambda u: hb.solve_theta(u, free, base)[1], u0, x_scale=np.full(len(u0), 0.01), xtol=1e-14,
+                         ftol=1e-14, gtol=1e-14, max_nfev=200)
+
+
+@pytest.mark.parametrize("pack, noise, seed", [(TRUTH, 0.01, 1), (TRUTH, 0.0, 1), (AT_BOUND, 0.01, 3)])
+def test_exact_offset_jacobian_fit_equals_the_finite_difference_one(monkeypatch, pack, noise, seed):
+    """The outer fit with the exact (variable-projection) Jacobian gives the finite-difference fit's estimates,
+    SDs, offsets, residuals, poorly determined parameters and recommended runs within 1e-6, also with estimates
+    at their bounds (AT_BOUND, seed 3: a3, c2 and c3 at 0). Without noise the residuals are 1e-8 to 1e-5 of the
+    force's range (a numerically exact fit), where the finite-difference fit stops short of the minimum (a
+    Gauss-Newton step from it moves theta by ~1e-7): there they agree within 1e-9 of the force's range."""
+    data = simulate_rig(pack, setup=RigSetup(noise=noise, seed=seed))
+    new = identify_rig_harmonic(data, base=pack)
+    monkeypatch.setattr(identify_rig, "_fit_offsets", _fd_fit_offsets)
+    old = identify_rig_harmonic(data, base=pack)
+    assert np.array_equal(new.theta == 0, old.theta == 0) and (pack is TRUTH or (new.theta == 0).sum() >= 2)
+    np.testing.assert_allclose(new.theta, old.theta, rtol=1e-6, atol=0)
+    np.testing.assert_allclose(new.sd, old.sd, rtol=1e-6, atol=0)
+    np.testing.assert_allclose(list(new.nuisance["u_dc_m"].values()), list(old.nuisance["u_dc_m"].values()),
+                               rtol=1e-6, atol=0)
+    rms_new, rms_old = ([x["rms_N"] for x in f.residuals] for f in (new, old))
+    force_range = max(x["rms_N"] / x["nrmse"] for x in old.residuals)
+    np.testing.assert_allclose(rms_new, rms_old, rtol=1e-6 if noise else 0, atol=0 if noise else 1e-9 * force_range)
+    assert new.poorly_determined == old.poorly_determined
+    runs_new, runs_old = (f.diagnosis.get("recommended_runs", []) for f in (new, old))
+    assert [(x["frequency_hz"], x["amplitude_m"]) for x in runs_new] == [(x["frequency_hz"], x["amplitude_m"])
+                                                                         for x in runs_old]
+    for a, b in zip(runs_new, runs_old):  # None: a parameter estimated 0 has no relative SD
+        assert a["predicted_rel_sd"].keys() == b["predicted_rel_sd"].keys()
+        np.testing.assert_allclose(*([np.nan if v is None else v for v in x["predicted_rel_sd"].values()]
+                                     for x in (a, b)), rtol=1e-6)
+
+
+@pytest.mark.parametrize("pack, seed", [(TRUTH, 1), (AT_BOUND, 3)])
+def test_offset_jacobian_is_the_derivative_of_the_projected_residual(pack, seed):
+    """The reduced Jacobian (C, Z^T) of the variable-projection residual r(u_dc) = A theta(u_dc) - b (theta
+    re-solved by bounded least squares) against central differences (h = 1e-8 m) along one offset and along a
+    random direction v: Z^T dr/dv = C v and |dr/dv| = |C v| within 1e-7 (measured: 1e-8; without the
+    Golub-Pereyra term, theta's derivative through A's dependence on u_dc, 3e-6 to 8e-6 off along v). The
+    parameters at a bound (AT_BOUND: a3, c2, c3) are held there in both."""
+    data = simulate_rig(pack, setup=RigSetup(noise=0.01, seed=seed))
+    fit = identify_rig_harmonic(data, base=pack)
+    hb = identify_rig._RigHB(identify_harmonics.rig_series(data), data.pack_mass_kg)
+    u = np.array(list(fit.nuisance["u_dc_m"].values()))
+    hb.set_noise_weights(fit.theta, u)
+    free, base = np.ones(9, dtype=bool), np.zeros(9)
+    A, dA = hb._equations(u)
+    theta, r, active = hb._solve(A, free, base)
+    assert active.sum() == (0 if pack is TRUTH else 3)
+    C, zt = hb.projected_jacobian(A, dA, theta, r, free & ~active)
+    h = 1e-8
+    for v in (np.eye(len(u))[0], np.random.default_rng(0).standard_normal(len(u))):
+        fd = (hb.solve_theta(u + h * v, free, base)[1] - hb.solve_theta(u - h * v, free, base)[1]) / (2 * h)
+        scale = np.linalg.norm(C @ v)
+        np.testing.assert_allclose(zt(fd), C @ v, rtol=0, atol=1e-7 * scale)
+        assert abs(np.linalg.norm(fd) / scale - 1) < 1e-7
 
 
 def test_non_periodic_and_too_few_runs_are_refused(rig_clean, tmp_path):

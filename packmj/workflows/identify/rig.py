@@ -1,16 +1,18 @@
-"""Identification from rig data: per-run harmonic series (an exact projection onto the harmonics of whole periods), harmonic balance over the runs, the time-domain least squares, and the runs to add."""
+"""Identification from rig data: harmonic balance over the runs (from their harmonic series,
+packmj.workflows.identify.harmonics), the time-domain least squares, and the runs to add."""
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
+from functools import cache
 
 import numpy as np
 import scipy.fft
-import scipy.linalg
 from scipy.interpolate import CubicSpline
 from scipy.optimize import least_squares, lsq_linear
+from threadpoolctl import ThreadpoolController
 
 from packmj.engines.chain import integrate
 from packmj.errors import PackmjError
@@ -26,23 +28,21 @@ from packmj.workflows.identify.fit import (
     _finish,
     _scales,
 )
+from packmj.workflows.identify.harmonics import (
+    HARMONIC_SNR,
+    K_MAX,
+    N_PHASE,
+    RunSeries,
+    _harmonic_basis,
+    rig_series,
+)
 from packmj.workflows.rig import MAX_ACCEL_G, RigData, RigSetup, simulate_rig
 
-#: Most harmonics used per rig run.
-K_MAX = 30
 
-
-#: A harmonic is kept when its amplitude exceeds this many SDs of its estimate (noise floor).
-HARMONIC_SNR = 4.0
-
-
-#: Phase points per period for the harmonic-balance projection.
-N_PHASE = 512
-
-
-#: A record is fitted by its FFT (whole periods, uniform samples) when the highest harmonic's phase at every sample
-#: is within this of an exactly whole-period uniform grid's, rad (the times' rounding: ~1e-12 rad); else by lstsq.
-WHOLE_PERIOD_PHASE_TOL_RAD = 1e-10
+@cache
+def _blas() -> ThreadpoolController:
+    """The BLAS libraries loaded (numpy's and scipy's, both imported with this module), found on first use."""
+    return ThreadpoolController()
 
 
 def regressors(u, ud, udd) -> np.ndarray:
@@ -53,263 +53,69 @@ def regressors(u, ud, udd) -> np.ndarray:
     return np.stack(cols, axis=-1)
 
 
-def _harmonic_basis(t, w, K):
-    """Columns [1, cos(w t), sin(w t), ..., cos(K w t), sin(K w t)] at the times t (s), w in rad/s: (len(t), 2K+1)."""
-    cols = [np.ones_like(t)]
-    for k in range(1, K + 1):
-        cols += [np.cos(k * w * t), np.sin(k * w * t)]
-    return np.stack(cols, axis=-1)
-
-
-def _whole_periods(t, f_hz: float, K: int) -> int:
-    """P when the sample times t (s) are uniform and span exactly P whole periods of f_hz (N samples, N dt = P / f:
-    the last sample one interval before the period's end), else 0. Exactly: the phase of harmonic K at every
-    sample is within WHOLE_PERIOD_PHASE_TOL_RAD of that grid's, and K P < N / 2 (no harmonic aliases onto another)."""
-    n = len(t)
-    if n < 2:
-        return 0
-    p = round(n * f_hz * (t[-1] - t[0]) / (n - 1))
-    if p < 1 or 2 * K * p >= n:
-        return 0
-    grid_s = t[0] + np.arange(n) * (p / (n * f_hz))
-    return p if K * 2 * math.pi * f_hz * float(np.max(np.abs(t - grid_s))) <= WHOLE_PERIOD_PHASE_TOL_RAD else 0
-
-
-def _fourier_fit(t, y, f_hz: float, K: int):
-    """Least-squares Fourier series of samples y at times t, harmonics 0..K of f_hz.
-
-    Over whole periods sampled uniformly (``_whole_periods``) the basis columns are orthogonal, so the
-    least-squares coefficients are the projections, read off the record's FFT at the bins that are multiples of
-    the number of periods; otherwise (e.g. 667 samples of a 3 Hz run at 500 Hz: 4.002 periods) the dense least
-    squares over the same samples.
-
-    Parameters
-    ----------
-    t : (N,) array
-        Sample times, s.
-    y : (N,) or (N, M) array
-        Samples (M channels in columns).
-    f_hz : float
-        Fundamental frequency, Hz.
-    K : int
-        Highest harmonic.
-
-    Returns
-    -------
-    coef : (2K+1,) or (2K+1, M) array
-        [c0, a1, b1, ..., aK, bK]: y ~ c0 + sum_k a_k cos(2 pi k f t) + b_k sin(2 pi k f t).
-    fitted : array shaped like y
-        The series at the sample times (y minus the fit's residual).
-    """
-    P = _whole_periods(t, f_hz, K)
-    if not P:
-        X = _harmonic_basis(t, 2 * math.pi * f_hz, K)
-        coef = scipy.linalg.lstsq(X, y, lapack_driver="gelsy")[0]
-        return coef, X @ coef
-    n = len(t)
-    spec = scipy.fft.rfft(y, axis=0)
-    bins = P * np.arange(1, K + 1)
-    kept = np.zeros_like(spec)
-    kept[0], kept[bins] = spec[0], spec[bins]
-    fitted = scipy.fft.irfft(kept, n=n, axis=0)
-    # a_k - i b_k = (2 / N) Y[k P] exp(-i k w t0): the FFT's phase is relative to the first sample
-    rot = np.exp(-1j * 2 * math.pi * f_hz * t[0] * np.arange(1, K + 1))
-    cplx = (2.0 / n) * spec[bins] * (rot if spec.ndim == 1 else rot[:, None])
-    coef = np.empty((2 * K + 1,) + spec.shape[1:])
-    coef[0], coef[1::2], coef[2::2] = spec[0].real / n, cplx.real, -cplx.imag
-    return coef, fitted
-
-
-@dataclass(frozen=True)
-class RunSeries:
-    """One rig run as Fourier series at its frequency: coefficients [c0, a1, b1, ..., aK, bK]."""
-
-    run: object
-    f_hz: float
-    amp_m: float
-    K: int
-    acc_pack: np.ndarray
-    acc_rel: np.ndarray
-    sigma_acc_pack: float      # noise SD of the pack accelerometer (fit residual), m/s^2
-    keep: np.ndarray           # (K,) bool: harmonics above the noise floor
-    n_samples: int
-    t: np.ndarray = field(repr=False)
-    acc_pack_samples: np.ndarray = field(repr=False)
-    acc_mannequin_samples: np.ndarray = field(repr=False)
-    sigma_acc_mannequin: float = 0.0
-
-    @property
-    def omega(self) -> float:
-        return 2 * math.pi * self.f_hz
-
-    def signals(self, u_dc: float, n_phase: int = N_PHASE):
-        """u, u_dot, u_ddot, a_pack on a phase grid of one period (kept harmonics only): (tau, u, ud, udd, ap)."""
-        tau, u_ac, ud, udd, ap = self._ac(n_phase)
-        return tau, u_dc + u_ac, ud, udd, ap
-
-    def _ac(self, n_phase: int):
-        key = ("_ac", n_phase)
-        cached = self.__dict__.get("_cache", {})
-        if key in cached:
-            return cached[key]
-        w = self.omega
-        tau = np.arange(n_phase) / (n_phase * self.f_hz)
-        k = np.flatnonzero(self.keep) + 1
-        ph = np.outer(k * w, tau)
-        c, s = np.cos(ph), np.sin(ph)
-        a, b = self.acc_rel[2 * k - 1], self.acc_rel[2 * k]
-        kw = (k * w)[:, None]
-        udd = a @ c + b @ s
-        u_ac = -((a[:, None] * c + b[:, None] * s) / kw ** 2).sum(axis=0)
-        ud = ((a[:, None] * s - b[:, None] * c) / kw).sum(axis=0)
-        ap = self.acc_pack[0] + self.acc_pack[2 * k - 1] @ c + self.acc_pack[2 * k] @ s
-        out = (tau, u_ac, ud, udd, ap)
-        object.__setattr__(self, "_cache", {**cached, key: out})
-        return out
-
-
-def _noise_sd(x: np.ndarray) -> float:
-    """White-noise SD of a smooth signal from its second differences (the signal's part is negligible at the
-    sample rate): var(d2) = 6 sigma^2."""
-    d2 = np.diff(x, 2)
-    return float(np.median(np.abs(d2 - np.median(d2))) * 1.4826 / math.sqrt(6.0))
-
-
-def rig_series(data: RigData, *, k_max: int = K_MAX) -> list[RunSeries]:
-    """Fourier series of every run of the rig data, with its noise SD and the harmonics above the noise floor.
-
-    Each run's two accelerometers are fitted by least squares with harmonics 0..K of the run's frequency,
-    K = min(k_max, floor(0.45 f_s / f)), over all its samples (``_fourier_fit``: the FFT when the record is whole
-    periods, else dense least squares).
-
-    Parameters
-    ----------
-    data : RigData
-        The rig measurements (every run in steady state, recorded over whole periods).
-    k_max : int
-        Most harmonics per run.
-
-    Returns
-    -------
-    list of RunSeries
-        One per run, in file order.
-
-    Raises
-    ------
-    PackmjError
-        A run is not periodic: a decaying transient, the two halves of the record disagree, or fewer than 1.9
-        periods.
-    """
-    return [_run_series(data.source, rid, f, A, g, k_max) for rid, f, A, g in data.runs()]
-
-
-def _run_series(name: str, rid, f: float, A: float, g, k_max: int) -> RunSeries:
-    """RunSeries of one run (``rig_series``): g the run's rows of the rig data."""
-    t = g["time_s"].to_numpy()
-    ap = g["acc_pack_mps2"].to_numpy()
-    am = g["acc_mannequin_mps2"].to_numpy()
-    fs = 1.0 / np.mean(np.diff(t))
-    K = int(max(1, min(k_max, math.floor(0.45 * fs / f))))
-    coef, fitted = _fourier_fit(t, np.column_stack([ap, am]), f, K)
-    cp, cm = coef.T
-    res_p = ap - fitted[:, 0]
-    res_m = am - fitted[:, 1]
-    dof = max(1, len(t) - (2 * K + 1))
-    sp = float(np.sqrt(np.sum(res_p ** 2) / dof))
-    sm = float(np.sqrt(np.sum(res_m ** 2) / dof))
-    _check_periodic(name, rid, f, t, ap, sp)
-    crel = cp - cm
-    sig_c = math.sqrt(sp ** 2 + sm ** 2) * math.sqrt(2.0 / len(t))
-    amps = np.hypot(crel[1::2], crel[2::2])
-    amps_p = np.hypot(cp[1::2], cp[2::2])
-    floor = HARMONIC_SNR * sig_c
-    keep = (amps > floor) | (amps_p > HARMONIC_SNR * sp * math.sqrt(2.0 / len(t)))
-    if sig_c == 0.0:
-        keep = amps > 1e-12 * max(amps.max(), 1e-300)
-    keep[0] = True
-    return RunSeries(run=rid, f_hz=f, amp_m=A, K=K, acc_pack=cp, acc_rel=crel, sigma_acc_pack=sp, keep=keep,
-                     n_samples=len(t), t=t, acc_pack_samples=ap, acc_mannequin_samples=am, sigma_acc_mannequin=sm)
-
-
-def _check_periodic(name: str, rid, f: float, t, ap, sp: float) -> None:
-    """Refuse a run whose pack acceleration ap(t) is not periodic (sp: its harmonic fit's residual SD)."""
-    # periodicity: fundamental of the pack accelerometer in each half of the record
-    half = len(t) // 2
-    amp = []
-    for sl in (slice(0, half), slice(half, None)):
-        c = _fourier_fit(t[sl], ap[sl], f, 1)[0]
-        amp.append(np.hypot(c[1], c[2]))
-    per = (t[-1] - t[0]) * f
-    se = sp * math.sqrt(2.0 / max(half, 1)) * 3.0
-    # a decaying transient: successive periods differ more at the start than at the end of the record
-    T = 1.0 / f
-    n_per = int(np.floor((t[-1] - t[0]) * f + 1e-6))
-    if n_per >= 3:
-        ph = t[0] + np.linspace(0.0, T, 64, endpoint=False)
-        d_first = np.interp(ph + T, t, ap) - np.interp(ph, t, ap)
-        d_last = np.interp(ph + (n_per - 1) * T - 1e-9, t, ap) - np.interp(ph + (n_per - 2) * T, t, ap)
-        r_first, r_last = float(np.sqrt(np.mean(d_first ** 2))), float(np.sqrt(np.mean(d_last ** 2)))
-        floor = 3.0 * math.sqrt(2.0) * _noise_sd(ap) + 1e-6 * float(np.std(ap))
-        if r_first > 2.0 * r_last + floor:
-            raise PackmjError(f"{name}: run {rid} ({f:g} Hz): not periodic: successive periods differ by "
-                              f"{r_first:.3g} m/s^2 RMS at the start of the record and {r_last:.3g} at its end "
-                              "(a decaying transient); record the steady state only")
-    if abs(amp[0] - amp[1]) > 0.02 * max(amp) + se or per < 1.9:
-        raise PackmjError(f"{name}: run {rid} ({f:g} Hz): not periodic: the pack acceleration's fundamental is "
-                          f"{amp[0]:.3g} m/s^2 in the first half of the record and {amp[1]:.3g} in the second; "
-                          "record the steady state (whole periods after the transient)")
-
-
 # --------------------------------------------------------------------------- rig: harmonic balance
 class _RigHB:
-    """Harmonic-balance equations of all runs: rows of w_r * P_r [phi_r(u_dc) theta + F_r]."""
+    """Harmonic-balance equations of all runs: rows of w_r * P_r [phi_r(u_dc) theta + F_r], P_r the projection of
+    one period's phase grid onto run r's kept harmonics (read off the grid's FFT: harmonic k is bin k).
+
+    Only the columns of u, sgn(u) u^2 and u^3 depend on the offsets u_dc; the others, and b, are made once per
+    weighting, and the offset columns of every run at once (one FFT of all the runs' grids)."""
 
     def __init__(self, series: list[RunSeries], mass_kg: float, g: float = G_MPS2):
         self.series, self.m, self.g = series, mass_kg, g
-        self.P = []
-        self.sig = []
-        for s in series:
-            tau = np.arange(N_PHASE) / (N_PHASE * s.f_hz)
-            ks = [0] + [k for k in range(1, s.K + 1) if s.keep[k - 1]]
-            cols = [np.ones(N_PHASE) / N_PHASE]
-            for k in ks[1:]:
-                cols += [2 * np.cos(k * s.omega * tau) / N_PHASE, 2 * np.sin(k * s.omega * tau) / N_PHASE]
-            self.P.append(np.stack(cols))                       # (2K'+1, N_PHASE): grid -> coefficients
-            sigF = mass_kg * s.sigma_acc_pack * math.sqrt(2.0 / s.n_samples)
-            self.sig.append(sigF)
+        self.sig = [mass_kg * s.sigma_acc_pack * math.sqrt(2.0 / s.n_samples) for s in series]
         self.floor = 1e-9 * max(self.m * np.max(np.abs(s.acc_pack[1:])) for s in series)
-        self.w = [1.0 / max(sg, self.floor) for sg in self.sig]
         self.ks = [[0] + [k for k in range(1, s.K + 1) if s.keep[k - 1]] for s in series]
+        n_r = [2 * len(ks) - 1 for ks in self.ks]
+        self._rows = np.cumsum([0] + n_r)
+        # each row: its run, FFT bin, and part (cos: the real part, sin: minus the imaginary part) x 1/N or 2/N
+        self._run = np.repeat(np.arange(len(series)), n_r)
+        self._bin = np.concatenate([[0] + [k for k in ks[1:] for _ in (0, 1)] for ks in self.ks]).astype(int)
+        self._sin = np.concatenate([[False] + [False, True] * (len(ks) - 1) for ks in self.ks])
+        self._fac = np.where(self._bin == 0, 1.0, 2.0) / N_PHASE
+        grids = [s.signals(0.0) for s in series]
+        self._u_ac = np.array([gr[1] for gr in grids])                     # (R, N_PHASE): u at u_dc = 0
+        ud, udd = np.array([gr[2] for gr in grids]), np.array([gr[3] for gr in grids])
+        force = self.m * (np.array([gr[4] for gr in grids]) + self.g)      # the pack acceleration: offset-free
+        fixed = regressors(np.zeros_like(ud), ud, udd)[..., 3:]
+        self._fixed_rows = self._project(np.concatenate([fixed, force[..., None]], axis=-1).transpose(0, 2, 1))
+        self.w = [1.0 / max(sg, self.floor) for sg in self.sig]
 
     @property
     def w(self) -> list:
-        """Per-run equation weights (a scalar or a column per run); setting them drops the cached blocks."""
+        """Per-run equation weights (a scalar or a column per run); setting them re-weights the rows."""
         return self._w
 
     @w.setter
     def w(self, weights: list) -> None:
         self._w = weights
-        self._weighted = [None] * len(self.series)     # per run: (w_r P_r, b_r), b_r = -w_r P_r F_r
-        self._blocks = [{} for _ in self.series]        # per run: {u_dc: (A_r = w_r P_r phi_r, u_r)}, the last two
-        self._stacked = None
+        self._w_rows = np.concatenate([np.broadcast_to(np.ravel(np.asarray(w, dtype=float)), (n,))
+                                       for w, n in zip(weights, np.diff(self._rows))])
+        self._A_fixed = self._w_rows[:, None] * self._fixed_rows[:, :6]
+        self._b = -self._w_rows * self._fixed_rows[:, 6]
 
-    def _block(self, r: int, ud0: float):
-        """(A_r, b_r, w_r P_r, u_r) of run r at the offset ud0 (m), as ``system`` stacks them (cached)."""
-        if self._weighted[r] is None:
-            s, P, w = self.series[r], self.P[r], self.w[r]
-            F = self.m * (s.signals(0.0)[4] + self.g)  # the pack acceleration does not depend on the offset
-            self._weighted[r] = (w * P, -w * P @ F)
-        wP, b_r = self._weighted[r]
-        cache, key = self._blocks[r], float(ud0)
-        if key in cache:
-            cache[key] = cache.pop(key)  # the most recent last
-        else:
-            _, u, ud, udd, _ = self.series[r].signals(ud0)
-            if len(cache) >= 2:
-                del cache[next(iter(cache))]
-            cache[key] = (wP @ regressors(u, ud, udd), u)
-        A_r, u = cache[key]
-        return A_r, b_r, wP, u
+    def _project(self, grid: np.ndarray) -> np.ndarray:
+        """Harmonic-balance rows (unweighted, every run's stacked) of phase-grid values (R, c, N_PHASE): (n, c)."""
+        spec = scipy.fft.rfft(grid, axis=-1)[self._run, :, self._bin]
+        return np.where(self._sin[:, None], -spec.imag, spec.real) * self._fac[:, None]
+
+    def _equations(self, u_dc, derivative: bool = True):
+        """(A (n, 9), dA (n, 3) or None) at the offsets u_dc (R,), m: dA the derivative of A's first three
+        columns (u, sgn(u) u^2, u^3) with respect to the offset of each row's run."""
+        u = np.asarray(u_dc, dtype=float)[:, None] + self._u_ac
+        grid = np.empty((len(u), 6 if derivative else 3, u.shape[1]))
+        grid[:, 0], grid[:, 1], grid[:, 2] = u, np.abs(u) * u, u * u * u
+        if derivative:
+            grid[:, 3], grid[:, 4], grid[:, 5] = 1.0, 2.0 * np.abs(u), 3.0 * u * u
+        rows = self._w_rows[:, None] * self._project(grid)
+        return np.hstack([rows[:, :3], self._A_fixed]), (rows[:, 3:] if derivative else None)
+
+    def system(self, u_dc: np.ndarray):
+        """Equations A theta = b at the offsets u_dc (R,), m: (A (n, 9), b (n,), dA (n, 3)), dA the derivative of
+        A's first three columns with respect to the offset of each row's run (the other columns do not depend
+        on the offsets)."""
+        A, dA = self._equations(u_dc)
+        return A, self._b.copy(), dA
 
     def set_noise_weights(self, theta: np.ndarray, u_dc: np.ndarray) -> None:
         """Per-equation weights from the noise propagated through the law (errors in variables, linearised):
@@ -330,28 +136,10 @@ class _RigHB:
             weights.append(1.0 / np.maximum(np.array(rows), self.floor)[:, None])
         self.w = weights
 
-    def system(self, u_dc: np.ndarray):
-        """(A, b, dA/du_dc blocks): equations A theta = b.
-
-        The stacked system of the previous call is kept and only the runs whose offset changed are rebuilt: the
-        offsets' finite differences move one run at a time, and rebuilding every run for each of them made the
-        harmonic identification's cost grow with the square of the number of runs."""
-        u_dc = np.asarray(u_dc, dtype=float)
-        if self._stacked is None:
-            blocks = [self._block(r, ud0) for r, ud0 in enumerate(u_dc)]
-            self._rows = np.cumsum([0] + [blk[0].shape[0] for blk in blocks])
-            self._stacked = (np.vstack([blk[0] for blk in blocks]), np.concatenate([blk[1] for blk in blocks]),
-                             u_dc.copy(), [blk[2:] for blk in blocks])
-        A, b, cur, D = self._stacked
-        for r in np.flatnonzero(u_dc != cur):
-            A_r, _, wP, u = self._block(r, u_dc[r])
-            A[self._rows[r]:self._rows[r + 1]] = A_r
-            cur[r], D[r] = u_dc[r], (wP, u)
-        return A.copy(), b.copy(), list(D)
-
-    def solve_theta(self, u_dc, free, base):
-        A, b, _ = self.system(u_dc)
-        b = b - A[:, ~free] @ base[~free]
+    def _solve(self, A, free, base):
+        """(theta, residual A theta - b, the free parameters at a bound (9,) bool): the free parameters by
+        bounded linear least squares (columns scaled to unit norm), the others at base."""
+        b = self._b - A[:, ~free] @ base[~free]
         Af = A[:, free]
         col = np.linalg.norm(Af, axis=0)
         col[col == 0] = 1.0
@@ -359,20 +147,70 @@ class _RigHB:
                          lsmr_tol="auto", max_iter=2000)
         th = base.copy()
         th[free] = res.x / col
-        return th, A @ th - (b + A[:, ~free] @ base[~free])
+        active = np.zeros(9, dtype=bool)
+        active[free] = res.active_mask != 0
+        return th, A @ th - self._b, active
+
+    def solve_theta(self, u_dc, free, base):
+        """(theta, residual A theta - b) at the offsets u_dc: the parameters ``free`` by bounded least squares."""
+        return self._solve(self._equations(u_dc, derivative=False)[0], free, base)[:2]
 
     def jacobian(self, theta, u_dc):
         """Full Jacobian of the equations over [theta, u_dc]."""
-        A, _, D = self.system(u_dc)
-        Jd = np.zeros((A.shape[0], len(u_dc)))
-        row = 0
-        a1, a2, a3 = theta[0:3]
-        for r, (WP, u) in enumerate(D):
-            dFe = a1 + 2 * a2 * np.abs(u) + 3 * a3 * u * u
-            n = WP.shape[0]
-            Jd[row:row + n, r] = WP @ dFe
-            row += n
+        A, dA = self._equations(u_dc)
+        Jd = np.zeros((len(A), len(self.series)))
+        Jd[np.arange(len(A)), self._run] = dA @ theta[0:3]
         return np.hstack([A, Jd])
+
+    def reduced(self, dense: np.ndarray, s: np.ndarray):
+        """J = [dense (n, c) | S] as Z C, Z (n, R + c) orthonormal, S (n, R) the offset columns (row i's entry s[i]
+        in the column of its run): (C (R + c, c + R), x -> Z^T x for x (n,)).
+
+        Z: the offset columns normalised (disjoint rows), then an orthonormal basis of the rest of the dense
+        columns (Gram-Schmidt twice). J^T J = C^T C and J^T x = C^T Z^T x: a least-squares problem in J has C's
+        solution, covariance and singular values, at a cost linear in the number of runs."""
+        starts, run = self._rows[:-1], self._run
+        d = np.sqrt(np.add.reduceat(s * s, starts))
+        q = s / np.where(d > 0, d, 1.0)[run]
+
+        def qt(x):
+            return np.add.reduceat(q[:, None] * x, starts)  # Q_d^T x: sums over each run's rows
+
+        p1 = qt(dense)
+        rest = dense - q[:, None] * p1[run]
+        p2 = qt(rest)
+        q2, r2 = np.linalg.qr(rest - q[:, None] * p2[run])
+        x = qt(q2)
+        q3, r3 = np.linalg.qr(q2 - q[:, None] * x[run])
+        # dense = Q_d (p1 + p2 + x r2) + q3 (r3 r2), S = Q_d diag(d)
+        n_r, c = len(d), dense.shape[1]
+        C = np.zeros((n_r + c, c + n_r))
+        C[:n_r, :c], C[:n_r, c:], C[n_r:, :c] = p1 + p2 + x @ r2, np.diag(d), r3 @ r2
+        return C, lambda v: np.concatenate([np.add.reduceat(q * v, starts), q3.T @ v])
+
+    def projected_jacobian(self, A, dA, theta, r, free):
+        """Exact Jacobian over the offsets of the variable-projection residual r(u_dc) = A theta(u_dc) - b, reduced
+        (``reduced``): (C (R + k, R), x -> Z^T x), J = Z C.
+
+        theta(u_dc) minimises |A theta - b| over the parameters ``free`` (9,) bool (those at a bound left out:
+        held there locally); A, dA (``system``) and r are at u_dc. With A_f the free columns, the normal equations
+        A_f^T r = 0 give (Golub and Pereyra) dr/du_j = (I - A_f A_f^+) dA/du_j theta - A_f (A_f^T A_f)^-1
+        (dA_f/du_j)^T r."""
+        s = dA @ theta[0:3]  # dA/du_j theta: the offset columns
+        if not free.any():
+            return self.reduced(np.zeros((len(s), 0)), s)
+        col = np.linalg.norm(A[:, free], axis=0)
+        col[col == 0] = 1.0
+        U, sv, Vt = np.linalg.svd(A[:, free] / col, full_matrices=False)
+        keep = sv > 1e-12 * sv[0]
+        U, sv, Vt = U[:, keep], sv[keep], Vt[keep]
+        # (dA_f/du_j)^T r: only u, sgn(u) u^2 and u^3 depend on the offset, in run j's rows
+        G = np.zeros((int(free.sum()), len(self.series)))
+        G[: int(free[:3].sum())] = np.add.reduceat(dA * r[:, None], self._rows[:-1], axis=0).T[free[:3]]
+        # J = S - U M: U^T S by runs, and the Golub-Pereyra term
+        M = np.add.reduceat(U * s[:, None], self._rows[:-1], axis=0).T + (Vt @ (G / col[:, None])) / sv[:, None]
+        C, zt = self.reduced(U, s)
+        return C @ np.vstack([-M, np.eye(len(self.series))]), zt
 
 
 def identify_rig_harmonic(data: RigData, *, base: Pack | None = None, fix=(), k_max: int = K_MAX) -> FitResult:
@@ -405,6 +243,12 @@ def identify_rig_harmonic(data: RigData, *, base: Pack | None = None, fix=(), k_
         base pack of another mass than the rig's; every parameter fixed; a run that is not periodic; rig header
         pack constants that are not a valid pack (without ``base``).
     """
+    with _blas().limit(limits=1, user_api="blas"):  # its dense solves are small: faster on one thread
+        return _identify_harmonic(data, base, fix, k_max)
+
+
+def _identify_harmonic(data: RigData, base: Pack | None, fix, k_max: int) -> FitResult:
+    """``identify_rig_harmonic``'s work."""
     t0 = time.perf_counter()
     series = rig_series(data, k_max=k_max)
     m = data.pack_mass_kg
@@ -437,20 +281,15 @@ def identify_rig_harmonic(data: RigData, *, base: Pack | None = None, fix=(), k_
     a1 = th0[0] if th0[0] > 0 else 5e3
     u0 = np.full(len(series), -m * g / a1)
 
-    def vp(u_dc):
-        return hb.solve_theta(u_dc, free, np.where(free, 0.0, base_th))[1]
-
-    sol = least_squares(vp, u0, x_scale=np.full(len(series), 0.01), xtol=1e-14, ftol=1e-14, gtol=1e-14,
-                        max_nfev=200)
+    sol = _fit_offsets(hb, u0, free, np.where(free, 0.0, base_th))
     if any(s.sigma_acc_pack > 0 for s in series):  # second pass: noise propagated through the law
         th1, _ = hb.solve_theta(sol.x, free, np.where(free, 0.0, base_th))
         hb.set_noise_weights(th1, sol.x)
-        sol = least_squares(vp, sol.x, x_scale=np.full(len(series), 0.01), xtol=1e-14, ftol=1e-14, gtol=1e-14,
-                            max_nfev=200)
+        sol = _fit_offsets(hb, sol.x, free, np.where(free, 0.0, base_th))
     u_dc = sol.x
-    theta, r = hb.solve_theta(u_dc, free, np.where(free, 0.0, base_th))
-    J = hb.jacobian(theta, u_dc)
-    Jf = np.hstack([J[:, :9][:, free], J[:, 9:]])
+    A, dA = hb._equations(u_dc)
+    theta, r, _ = hb._solve(A, free, np.where(free, 0.0, base_th))
+    Jf = hb.reduced(A[:, free], dA @ theta[0:3])[0]  # the Jacobian over [free theta, u_dc], reduced: same J^T J
     cov_f, s2 = _covariance(Jf, r, int(free.sum()), _scales(theta, free, len(u_dc)))
     cov = np.zeros((9, 9))
     cov[np.ix_(free, free)] = cov_f
@@ -468,6 +307,31 @@ def identify_rig_harmonic(data: RigData, *, base: Pack | None = None, fix=(), k_
     if diag["poorly_determined"]:
         fit.diagnosis["recommended_runs"] = recommend_runs(fit, series, m, g)
     return fit
+
+
+def _fit_offsets(hb: _RigHB, u0: np.ndarray, free: np.ndarray, base: np.ndarray):
+    """The run offsets u_dc (m) minimising the harmonic-balance residual with theta solved for them (variable
+    projection: ``_RigHB.solve_theta``, the parameters not ``free`` at ``base``), by scipy's least_squares from u0
+    with the exact Jacobian: its OptimizeResult.
+
+    least_squares is given the problem reduced to R + k + 1 rows (``_RigHB.projected_jacobian``): the residual's
+    coordinates in the Jacobian's column space and the norm of the rest, so its cost, gradient and Gauss-Newton
+    steps are those of the full residual while its SVD of the Jacobian is of (R + k + 1) x R, not n x R."""
+    last = {}
+
+    def evaluate(x):
+        key = x.tobytes()
+        if last.get("key") != key:
+            A, dA = hb._equations(x)
+            th, r, active = hb._solve(A, free, base)
+            C, zt = hb.projected_jacobian(A, dA, th, r, free & ~active)
+            f = zt(r)
+            last.update(key=key, f=np.append(f, math.sqrt(max(r @ r - f @ f, 0.0))),
+                        J=np.vstack([C, np.zeros((1, C.shape[1]))]))
+        return last
+
+    return least_squares(lambda x: evaluate(x)["f"], u0, jac=lambda x: evaluate(x)["J"],
+                         x_scale=np.full(len(u0), 0.01), xtol=1e-14, ftol=1e-14, gtol=1e-14, max_nfev=200)
 
 
 def _base_pack_from_meta(data: RigData) -> Pack:
@@ -662,8 +526,9 @@ def recommend_runs(fit: FitResult, series, m, g, n_best: int = 3) -> list[dict]:
     cand = rig_series(RigData(frame=sim.frame, meta=sim.meta, source="candidate runs"), k_max=K_MAX)
     free = ~fit.held
     u_dc = np.array(list(fit.nuisance["u_dc_m"].values()))
-    J0 = _RigHB(series, m, g).jacobian(fit.theta, u_dc)
-    J0 = np.hstack([J0[:, :9][:, free], J0[:, 9:]])
+    hb = _RigHB(series, m, g)
+    A, dA = hb._equations(u_dc)
+    J0 = hb.reduced(A[:, free], dA @ fit.theta[0:3])[0]  # the Jacobian over [free theta, u_dc], reduced
     s2 = fit.info.get("residual_variance", 1.0)
     pidx = [int(np.sum(free[:i])) for i in poor]
     sc = _scales(fit.theta, free, len(u_dc) + 1)
