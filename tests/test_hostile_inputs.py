@@ -234,3 +234,61 @@ def test_mistyped_option_is_one_line_not_the_usage(lab, capfd, argv, said):
     err = capfd.readouterr().err
     assert len(err.strip().splitlines()) == 1 and err.startswith("packmj: error: "), err
     assert re.search(said, err), err
+
+
+def test_c3d_that_crashes_ezc3d_is_one_line(virtual_trial, capfd):
+    """64 zero bytes inserted into the parameter section make ezc3d's parser crash the process (a segmentation
+    fault): it reads in a forked child, so packmj survives and refuses the file."""
+    b = (virtual_trial / "trial.c3d").read_bytes()
+    (virtual_trial / "seg.c3d").write_bytes(b[:550] + bytes(64) + b[550:])
+    capfd.readouterr()
+    refused(capfd, ["inspect", virtual_trial / "seg.c3d"], r"seg.c3d: not a readable C3D file")
+
+
+def test_infinite_marker_coordinates_are_missing_samples_without_a_numpy_warning(virtual_trial, capfd, recwarn):
+    from packmj.lab.c3d import read_c3d
+
+    c = read_c3d(virtual_trial / "trial.c3d")
+    import ezc3d
+
+    e = ezc3d.c3d(str(virtual_trial / "trial.c3d"))
+    pts = e["data"]["points"]
+    pts[0, 0, 10:13] = np.inf
+    pts[1, 1, 20] = 3.4e38
+    e["data"]["points"] = pts
+    e.write(str(virtual_trial / "inf.c3d"))
+    d = read_c3d(virtual_trial / "inf.c3d")
+    assert np.isnan(d.xyz_m[10:13, 0]).all() and np.isnan(d.xyz_m[20, 1]).all()
+    assert np.isfinite(c.xyz_m[10:13, 0]).all()
+    assert any("infinite or absurd coordinate" in w for w in d.warnings)
+    assert main(["inspect", str(virtual_trial / "inf.c3d")]) == 0
+    assert "RuntimeWarning" not in capfd.readouterr().err and not recwarn.list
+
+
+def test_grf_mot_with_a_long_line_is_one_line(lab, capfd):
+    src = gait_file("subject01_walk1_grf_4s.mot").read_text().splitlines()
+    i = next(k for k, ln in enumerate(src) if ln.strip().lower().startswith("time")) + 5
+    src[i] = src[i] + "\t1" * 30
+    (lab / "g.mot").write_text("\n".join(src) + "\n")
+    from packmj.lab.grf import read_grf_mot
+
+    with pytest.raises(pm.PackmjError, match=r"g.mot: .*(data lines do not match|more values than)"):
+        read_grf_mot(lab / "g.mot")
+
+
+def test_all_zero_rig_data_is_refused_not_a_zero_division(lab, capfd):
+    assert main(["rig", "simulate", "p.toml", "--out", "r.csv", "--periods", "2"]) == 0
+    head = [ln for ln in (lab / "r.csv").read_text().splitlines() if ln.startswith("#")]
+    df = pd.read_csv(lab / "r.csv", comment="#")
+    df[["acc_mannequin_mps2", "acc_pack_mps2", "load_cell_N"]] = 0.0
+    (lab / "z.csv").write_text("\n".join(head) + "\n" + df.to_csv(index=False))
+    capfd.readouterr()
+    refused(capfd, ["identify", "rig", "z.csv", "--out", "id.toml"], r"acc_mannequin_mps2 is constant \(0\)")
+
+
+def test_huge_quaternion_component_refused_without_an_overflow_warning(lab, capfd):
+    df = pd.read_csv("g.csv")
+    df.loc[1, "trunk_quat_x"] = -5.782299263302649e215
+    df.to_csv("q.csv", index=False)
+    refused(capfd, ["simulate", "q.csv", "--pack", "p.toml", "--out", "o.csv", "--engine", "analytic"],
+            r"trunk quaternion in data row 2 has norm inf")

@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import os
 import struct
+from collections.abc import Mapping
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -254,22 +258,50 @@ def _c3d_plates(c, name: str, rate: float, n_frames: int, t0: float, xyz_m: np.n
     return tuple(plates)
 
 
-def _open_c3d(path: Path, warnings: list):
-    """The ezc3d object of a C3D file, with force plates extracted where ezc3d can (else a warning)."""
+def _plain(o):
+    """ezc3d's mapping objects as plain dicts and lists (picklable), numpy arrays as they are."""
+    if isinstance(o, Mapping):
+        return {k: _plain(v) for k, v in o.items()}
+    if isinstance(o, list):
+        return [_plain(v) for v in o]
+    return o
+
+
+def _ezc3d_read(path: str, plates: bool):
+    """(the file as plain dicts, None) or (None, the one-line reason ezc3d refused it)."""
     import ezc3d
 
+    try:
+        return _plain(ezc3d.c3d(path, extract_forceplat_data=plates)), None
+    except Exception as exc:  # ezc3d raises OSError/RuntimeError/ValueError
+        return None, _first_line(exc)
+
+
+def _ezc3d_guarded(path: Path, plates: bool):
+    """_ezc3d_read in a forked child process where the platform forks: ezc3d's C++ parser can crash the whole
+    process on a corrupted parameter section, which must be a one-line refusal instead."""
+    if "fork" not in mp.get_all_start_methods():
+        return _ezc3d_read(str(path), plates)
+    with ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("fork")) as pool:
+        try:
+            return pool.submit(_ezc3d_read, str(path), plates).result()
+        except BrokenProcessPool:
+            return None, "ezc3d crashed reading it: the file is corrupted"
+
+
+def _open_c3d(path: Path, warnings: list):
+    """The C3D file as read by ezc3d (plain dicts), with force plates extracted where ezc3d can (else a warning)."""
     name = path.name
     if not path.is_file():
         raise PackmjError(f"{path}: no such file")
-    try:
-        return ezc3d.c3d(str(path), extract_forceplat_data=True)
-    except Exception as exc:  # ezc3d raises OSError/RuntimeError/ValueError
-        try:
-            c = ezc3d.c3d(str(path))
-        except Exception:
-            raise PackmjError(f"{name}: not a readable C3D file ({_first_line(exc)})") from None
-        warnings.append(f"{name}: force plates could not be extracted ({_first_line(exc)}); no plates read")
+    c, why = _ezc3d_guarded(path, plates=True)
+    if c is not None:
         return c
+    c, why_plain = _ezc3d_guarded(path, plates=False)
+    if c is None:
+        raise PackmjError(f"{name}: not a readable C3D file ({why_plain if 'crashed' in why_plain else why})")
+    warnings.append(f"{name}: force plates could not be extracted ({why}); no plates read")
+    return c
 
 
 def _c3d_rate(c, name: str) -> float:

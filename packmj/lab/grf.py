@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 
 from packmj.errors import PackmjError
-from packmj.lab.mocap import COP_MIN_FORCE_N, ForcePlate, _numeric_frame
+from packmj.lab.mocap import COP_MIN_FORCE_N, ForcePlate, _first_line, _numeric_frame
 
 _GRF_COLUMN = re.compile(r"^(?P<prefix>.*?)ground_force_(?P<q>[vp])(?P<ax>[xyz])$", re.IGNORECASE)
 
@@ -62,8 +62,11 @@ def read_grf_mot(path: str | Path) -> tuple[ForcePlate, ...]:
     if len(set(columns)) != len(columns):
         dup = next(c for c in columns if columns.count(c) > 1)
         raise PackmjError(f"{name}: column {dup} appears twice")
-    df = pd.read_csv(io.StringIO("\n".join(line for _, line in body)), sep=r"\s+", header=None, dtype=str,
-                     keep_default_na=False, names=list(range(len(columns) + 1)))
+    try:
+        df = pd.read_csv(io.StringIO("\n".join(line for _, line in body)), sep=r"\s+", header=None, dtype=str,
+                         keep_default_na=False, names=list(range(len(columns) + 1)))
+    except (pd.errors.ParserError, ValueError) as e:  # a line with far more values than the header's columns
+        raise PackmjError(f"{name}: data lines do not match the {len(columns)} columns ({_first_line(e)})") from None
     if df.iloc[:, len(columns)].str.strip().ne("").any():
         i = int(np.flatnonzero(df.iloc[:, len(columns)].str.strip().ne("").to_numpy())[0])
         raise PackmjError(f"{name}: line {body[i][0]} has more values than the {len(columns)} columns")

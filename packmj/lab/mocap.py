@@ -75,6 +75,8 @@ from scipy.interpolate import CubicSpline
 from packmj.errors import PackmjError
 from packmj.lab.events import GaitEvent
 
+#: Largest marker coordinate accepted, in the file's units (1e7 mm = 10 km; a float32 3.4e38 or inf is corruption).
+MAX_COORDINATE = 1e7
 #: Length units a file may state, and their size in metres.
 LENGTH_UNITS_M = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
 #: Median per-frame spread of the markers (bounding-box diagonal) accepted as a person, m.
@@ -257,6 +259,17 @@ def _is_computed_name(label: str) -> bool:
 
 
 def _zero_to_nan(xyz: np.ndarray, labels: list[str], name: str, warnings: list) -> np.ndarray:
+    """Samples exactly (0, 0, 0) (zero-filled gaps), and samples with an infinite or absurd coordinate (beyond
+    MAX_COORDINATE, in the file's units: corrupted data), as missing (NaN), each kind said in a warning."""
+    with np.errstate(invalid="ignore"):
+        absurd = np.any(np.isinf(xyz) | (np.abs(xyz) > MAX_COORDINATE), axis=2)
+    if absurd.any():
+        cols = np.flatnonzero(absurd.any(axis=0))
+        warnings.append(f"{name}: {int(absurd.sum())} samples with an infinite or absurd coordinate (beyond "
+                        f"{MAX_COORDINATE:g} in the file's units) treated as missing in {cols.size} marker(s): "
+                        + ", ".join(labels[k] for k in cols[:6]) + (", ..." if cols.size > 6 else ""))
+        xyz = xyz.copy()
+        xyz[absurd] = np.nan
     zero = np.all(xyz == 0.0, axis=2)
     if zero.any():
         cols = np.flatnonzero(zero.any(axis=0))

@@ -232,7 +232,8 @@ def _validate(t, p, q, source):
         i = int(np.argmax(dev > UNIFORM_DT_TOL))
         raise PackmjError(f"{source}: column time_s is not uniformly sampled: interval before {_row(i + 1)} is "
                           f"{dt[i]:.6g} s, mean is {mean_dt:.6g} s; resample the table uniformly")
-    norm = np.linalg.norm(q, axis=1)
+    with np.errstate(over="ignore", invalid="ignore"):  # a corrupted quaternion's norm may overflow: refused below
+        norm = np.linalg.norm(q, axis=1)
     off = np.abs(norm - 1.0)
     if np.any(off > QUAT_NORM_TOL):
         i = int(np.argmax(off > QUAT_NORM_TOL))

@@ -337,4 +337,8 @@ def read_rig_data(path: str | Path) -> RigData:
         if periods < 1.999:
             raise PackmjError(f"{name}: run {rid}: {periods:.2f} periods recorded at {fr:g} Hz; expected at least 2 "
                               "whole periods of the steady state")
+        for c in ("ram_disp_m", "acc_mannequin_mps2", "acc_pack_mps2"):
+            if np.ptp(g[c].to_numpy()) == 0.0:
+                raise PackmjError(f"{name}: run {rid}: {c} is constant ({g[c].iloc[0]:g}); expected the measured "
+                                  "motion of a driven rig")
     return RigData(frame=df[list(RIG_COLUMNS)].reset_index(drop=True), meta=meta, source=str(path))
