@@ -292,3 +292,21 @@ def test_huge_quaternion_component_refused_without_an_overflow_warning(lab, capf
     df.to_csv("q.csv", index=False)
     refused(capfd, ["simulate", "q.csv", "--pack", "p.toml", "--out", "o.csv", "--engine", "analytic"],
             r"trunk quaternion in data row 2 has norm inf")
+
+
+def test_infinite_force_plate_samples_drop_the_plate_without_a_numpy_warning(lab, capfd, recwarn):
+    """walking2.c3d with one analog (plate) word set to inf: that plate is not used (a warning says why), the
+    trial still loads, and no numpy warning reaches stderr."""
+    import ezc3d
+
+    from packmj.lab.c3d import read_c3d
+
+    e = ezc3d.c3d(os.fspath(gait_file("walking2.c3d")))
+    an = e["data"]["analogs"]
+    an[0, 2, 100] = np.inf
+    e["data"]["analogs"] = an
+    e.write(str(lab / "inf_plate.c3d"))
+    tr = read_c3d(lab / "inf_plate.c3d")
+    assert any("force samples are not finite" in w for w in tr.warnings), tr.warnings
+    assert main(["inspect", str(lab / "inf_plate.c3d")]) == 0
+    assert "RuntimeWarning" not in capfd.readouterr().err and not recwarn.list

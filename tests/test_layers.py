@@ -176,3 +176,11 @@ def test_code_lines_leave_out_only_the_docstring():
     f = ast.parse('def f(x):\n    """One.\n\n    Two.\n    """\n    y = x\n    return y\n').body[0]
     g = ast.parse("def g(x):\n    y = x  # no docstring\n    return y\n").body[0]
     assert (code_lines(f), code_lines(g)) == (3, 3)
+
+
+def test_every_package_is_installed():
+    """pyproject.toml lists every package of packmj/ (setuptools installs only those it names)."""
+    import tomllib
+
+    listed = set(tomllib.loads((PKG.parent / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    assert PACKAGES - listed == set(), f"packages missing from pyproject.toml: {sorted(PACKAGES - listed)}"

@@ -206,6 +206,10 @@ def _c3d_events(c, name: str, warnings: list) -> tuple[GaitEvent, ...]:
     return tuple(sorted(events, key=lambda e: e.time_s))
 
 
+#: Largest force-plate force accepted, N (a person is ~1 kN; beyond this the analog data is corrupted).
+MAX_PLATE_FORCE_N = 1e5
+
+
 def _c3d_plates(c, name: str, rate: float, n_frames: int, t0: float, xyz_m: np.ndarray,
                 warnings: list) -> tuple[ForcePlate, ...]:
     platforms = c["data"]["platform"] if "platform" in c["data"] else []
@@ -217,6 +221,12 @@ def _c3d_plates(c, name: str, rate: float, n_frames: int, t0: float, xyz_m: np.n
         force = np.asarray(pl["force"], dtype=float).T  # (M, 3)
         m = force.shape[0]
         if m == 0:
+            continue
+        with np.errstate(invalid="ignore"):
+            bad = ~np.all(np.isfinite(force) & (np.abs(force) <= MAX_PLATE_FORCE_N), axis=1)
+        if bad.any():  # corrupted analog data: an infinite or absurd force cannot time events
+            warnings.append(f"{name}: {pname}: {int(bad.sum())} force samples are not finite or beyond "
+                            f"{MAX_PLATE_FORCE_N:g} N (corrupted analog data); plate not used")
             continue
         if str(pl["unit_force"]).strip() != "N":
             raise PackmjError(f"{name}: {pname} force unit {pl['unit_force']!r}; expected 'N'")
