@@ -310,3 +310,15 @@ def test_infinite_force_plate_samples_drop_the_plate_without_a_numpy_warning(lab
     assert any("force samples are not finite" in w for w in tr.warnings), tr.warnings
     assert main(["inspect", str(lab / "inf_plate.c3d")]) == 0
     assert "RuntimeWarning" not in capfd.readouterr().err and not recwarn.list
+
+
+def test_rig_simulate_output_onto_a_fifo_refused_before_simulating(lab, capfd, monkeypatch):
+    import packmj.cli.rig as cli_rig
+
+    os.mkfifo(lab / "f.csv")
+    monkeypatch.setattr(cli_rig, "simulate_rig", lambda *a, **k: pytest.fail("simulated before checking --out"))
+    code = main(["rig", "simulate", "p.toml", "--out", "f.csv"])
+    err = capfd.readouterr().err
+    assert code == 2 and err.strip() == "packmj: error: f.csv: is a FIFO (named pipe); expected a regular file or a " \
+        "new file name", err
+    assert (lab / "f.csv").is_fifo()

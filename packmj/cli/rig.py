@@ -59,9 +59,7 @@ def _core_pack(path, command: str):
 
 
 def cmd_rig_simulate(args) -> int:
-    out = Path(args.out)
-    if not out.parent.exists():
-        raise PackmjError(f"{out}: output folder {out.parent} does not exist")
+    out = output_path(args.out)  # a FIFO, device or folder is refused before the simulation
     pack = _core_pack(args.pack, "packmj rig simulate")
     finite("--noise", args.noise, 0.0, 0.5, "a sensor noise of 0-0.5 (fraction of each channel's RMS)")
     finite("--rate", args.rate, 20.0, 1e5, "a sample rate of 20-100000 Hz")
