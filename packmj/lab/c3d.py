@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import faulthandler
 import multiprocessing as mp
 import os
 import struct
@@ -287,6 +288,11 @@ def _ezc3d_read(path: str, plates: bool):
         return None, _first_line(exc)
 
 
+def _ezc3d_child(path: str, plates: bool):
+    faulthandler.disable()  # in the forked child a crash is expected and reported by the parent: no dump
+    return _ezc3d_read(path, plates)
+
+
 def _ezc3d_guarded(path: Path, plates: bool):
     """_ezc3d_read in a forked child process where the platform forks: ezc3d's C++ parser can crash the whole
     process on a corrupted parameter section, which must be a one-line refusal instead."""
@@ -294,7 +300,7 @@ def _ezc3d_guarded(path: Path, plates: bool):
         return _ezc3d_read(str(path), plates)
     with ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("fork")) as pool:
         try:
-            return pool.submit(_ezc3d_read, str(path), plates).result()
+            return pool.submit(_ezc3d_child, str(path), plates).result()
         except BrokenProcessPool:
             return None, "ezc3d crashed reading it: the file is corrupted"
 
