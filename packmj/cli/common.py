@@ -111,7 +111,7 @@ def finite(name: str, v: float | None, lo: float, hi: float, what: str) -> float
     if v is None:
         return v
     if not (math.isfinite(v) and lo <= v <= hi):
-        raise PackmjError(f"{name} {v}: expected {what}")
+        raise PackmjError(f"{name} {v:g}: expected {what}")
     return v
 
 

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import math
-
-from packmj.cli.common import engine, output_path, pack_file, quiet
+from packmj.cli.common import engine, finite, output_path, pack_file, quiet
 from packmj.engines.simulate import STEADY_METHODS, simulate
 from packmj.errors import PackmjError
 from packmj.files import check_not_inputs, write_atomic
@@ -46,8 +44,7 @@ def cmd_gait(args) -> int:
     if not (0.2 <= args.speed <= 3.0) or not (1.0 <= args.step_frequency <= 3.5):
         raise PackmjError(f"--speed {args.speed} m/s / --step-frequency {args.step_frequency} Hz: expected a "
                           "walking gait (0.2-3 m/s, 1-3.5 Hz)")
-    if not (math.isfinite(args.rate) and RATE_RANGE_HZ[0] <= args.rate <= RATE_RANGE_HZ[1]):
-        raise PackmjError(f"--rate {args.rate:g}: expected a sample rate of {RATE_RANGE_HZ[0]:g}-{RATE_RANGE_HZ[1]:g} Hz")
+    finite("--rate", args.rate, *RATE_RANGE_HZ, f"a sample rate of {RATE_RANGE_HZ[0]:g}-{RATE_RANGE_HZ[1]:g} Hz")
     g = WalkingGait(speed_mps=args.speed, step_frequency_hz=args.step_frequency,
                     vertical_excursion_m=args.vertical_excursion)
     n_rows = args.cycles * g.stride_period_s * args.rate + 1

@@ -26,9 +26,9 @@ from packmj.lab.mocap import (
     _first_line,
     _is_computed_name,
     _merge_duplicates,
+    _missing_to_nan,
     _resolve_units,
     _unit_scale,
-    _zero_to_nan,
 )
 
 #: C3D format limits: a parameter dimension is one byte (at most 255 entries: labels, events, ...); the header's
@@ -288,6 +288,10 @@ def _ezc3d_read(path: str, plates: bool):
         return None, _first_line(exc)
 
 
+#: What a C3D read says when ezc3d crashed the child process reading the file.
+EZC3D_CRASHED = "ezc3d crashed reading it: the file is corrupted"
+
+
 def _ezc3d_child(path: str, plates: bool):
     faulthandler.disable()  # in the forked child a crash is expected and reported by the parent: no dump
     return _ezc3d_read(path, plates)
@@ -302,7 +306,7 @@ def _ezc3d_guarded(path: Path, plates: bool):
         try:
             return pool.submit(_ezc3d_child, str(path), plates).result()
         except BrokenProcessPool:
-            return None, "ezc3d crashed reading it: the file is corrupted"
+            return None, EZC3D_CRASHED
 
 
 def _open_c3d(path: Path, warnings: list):
@@ -315,7 +319,7 @@ def _open_c3d(path: Path, warnings: list):
         return c
     c, why_plain = _ezc3d_guarded(path, plates=False)
     if c is None:
-        raise PackmjError(f"{name}: not a readable C3D file ({why_plain if 'crashed' in why_plain else why})")
+        raise PackmjError(f"{name}: not a readable C3D file ({why_plain if why_plain == EZC3D_CRASHED else why})")
     warnings.append(f"{name}: force plates could not be extracted ({why}); no plates read")
     return c
 
@@ -469,7 +473,7 @@ def read_c3d(path: str | Path, *, units: str | None = None) -> MarkerTrial:
     keep = np.flatnonzero(~computed)
     labels = [all_labels[k] for k in keep]
     xyz = xyz[:, keep, :]
-    xyz = _zero_to_nan(xyz, labels, name, warnings)
+    xyz = _missing_to_nan(xyz, labels, name, warnings)
 
     unit = _resolve_units(_first_or_none(_param(c, "POINT", "UNITS")), units, name, "POINT:UNITS", warnings)
     xyz_m = xyz * LENGTH_UNITS_M[unit]

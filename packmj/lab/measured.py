@@ -51,21 +51,22 @@ def fit_rigid(local_m: np.ndarray, world_m: np.ndarray, *, where: str = "") -> t
     cen = np.where(ok_all[..., None], world_m, 0.0).sum(axis=1) / cnt
     spread = np.linalg.svd(np.where(ok_all[..., None], world_m - cen[:, None, :], 0.0), compute_uv=False)[:, 1]
     min_spread = 1e-3 * np.linalg.svd(local_m - local_m.mean(axis=0), compute_uv=False)[1]
-    for i in range(n):
-        ok = ok_all[i]
-        if ok.sum() < 3:
-            raise PackmjError(f"{where}: frame {i}: only {int(ok.sum())} pack markers present; the rigid fit needs 3")
-        a, b = world_m[i, ok], local_m[ok]
-        ca, cb = a.mean(axis=0), b.mean(axis=0)
-        with warnings.catch_warnings(record=True) as said:  # scipy: "not uniquely or poorly defined"
-            warnings.simplefilter("always")
+    with warnings.catch_warnings(record=True) as said:  # scipy: "not uniquely or poorly defined"
+        warnings.simplefilter("always")
+        for i in range(n):
+            ok = ok_all[i]
+            if ok.sum() < 3:
+                raise PackmjError(f"{where}: frame {i}: only {int(ok.sum())} pack markers present; the rigid fit "
+                                  "needs 3")
+            a, b = world_m[i, ok], local_m[ok]
+            ca, cb = a.mean(axis=0), b.mean(axis=0)
             rot, _ = Rotation.align_vectors(a - ca, b - cb)
-        if said or spread[i] < min_spread:
-            raise PackmjError(f"{where}: frame {i}: the pack markers present are (nearly) coincident or collinear; "
-                              "the pack's pose cannot be fitted: check the pack marker data")
-        R[i] = rot.as_matrix()
-        origin[i] = ca - R[i] @ cb
-        rms[i] = np.sqrt(np.mean(np.sum((a - (origin[i] + b @ R[i].T)) ** 2, axis=1)))
+            if said or spread[i] < min_spread:
+                raise PackmjError(f"{where}: frame {i}: the pack markers present are (nearly) coincident or "
+                                  "collinear; the pack's pose cannot be fitted: check the pack marker data")
+            R[i] = rot.as_matrix()
+            origin[i] = ca - R[i] @ cb
+            rms[i] = np.sqrt(np.mean(np.sum((a - (origin[i] + b @ R[i].T)) ** 2, axis=1)))
     return R, origin, rms
 
 

@@ -258,7 +258,7 @@ def _is_computed_name(label: str) -> bool:
     return bool(_JOINT_CENTRE.search(base) or _PIG_VIRTUAL.match(base))
 
 
-def _zero_to_nan(xyz: np.ndarray, labels: list[str], name: str, warnings: list) -> np.ndarray:
+def _missing_to_nan(xyz: np.ndarray, labels: list[str], name: str, warnings: list) -> np.ndarray:
     """Samples exactly (0, 0, 0) (zero-filled gaps), and samples with an infinite or absurd coordinate (beyond
     MAX_COORDINATE, in the file's units: corrupted data), as missing (NaN), each kind said in a warning."""
     with np.errstate(invalid="ignore"):

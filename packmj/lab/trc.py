@@ -16,9 +16,9 @@ from packmj.lab.mocap import (
     _first_line,
     _is_computed_name,
     _merge_duplicates,
+    _missing_to_nan,
     _numeric_frame,
     _resolve_units,
-    _zero_to_nan,
 )
 
 
@@ -157,7 +157,7 @@ def read_trc(path: str | Path, *, units: str | None = None) -> MarkerTrial:
     n = len(frame_time)
     expected = _trc_time(frame_time, line_nos, rate, num_frames, name, warnings)
     xyz = coords.reshape(n, k, 3)
-    xyz = _zero_to_nan(xyz, raw_labels, name, warnings)
+    xyz = _missing_to_nan(xyz, raw_labels, name, warnings)
     computed_mask = np.array([_is_computed_name(lab) for lab in raw_labels], dtype=bool)
     computed_labels = tuple(dict.fromkeys(lab for lab, cmp in zip(raw_labels, computed_mask) if cmp))
     if computed_labels:

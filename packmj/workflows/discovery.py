@@ -142,8 +142,7 @@ def _bic(data: Data, fit: Fit) -> float:
     """BIC with one observation per cycle and channel: n ln(L / n) + p ln(n), L the weighted training loss
     per cycle-channel mean."""
     n = data.n_cycles * len(FIT_CHANNELS)
-    samples = sum(len(ii) for t in data.trials for ii in t.idx) * len(FIT_CHANNELS)
-    return n * math.log(max(fit.train_loss / samples, 1e-300)) + fit.model.n * math.log(n)
+    return n * math.log(max(fit.train_loss / data.n_samples, 1e-300)) + fit.model.n * math.log(n)
 
 
 def _delta(fit: Fit, cur: Fit) -> np.ndarray:
@@ -224,11 +223,11 @@ def _candidate_rows(data: Data, pack: Pack, names: list, current: Fit, s_all, ga
     unsorted; the cross-validated fits by name)."""
     rows, fits = [], {}
     L_cur = current.heldout_losses
+    M = data.n_samples  # the training noise floor
     for name in names:
         comp = component(name, pack, s_all)
         model = replace(current.model, components=current.model.components + (comp,))
         say(f"candidate {name}")
-        M = sum(len(ii) for t in data.trials for ii in t.idx) * len(FIT_CHANNELS)  # the training noise floor
         f = fit_model(data, model, current.x, cv_below=current.train_loss - CV_MIN * (current.train_loss - M))
         if f.cv_skipped:
             tr = (current.train_loss - f.train_loss) / max(current.train_loss - M, 1e-300)

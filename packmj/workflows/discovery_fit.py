@@ -288,6 +288,11 @@ class Data:
     def n_cycles(self) -> int:
         return len(self.cycles)
 
+    @property
+    def n_samples(self) -> int:
+        """Residual samples of a fit: the cycles' samples times the channels (the training noise floor)."""
+        return sum(len(ii) for t in self.trials for ii in t.idx) * len(FIT_CHANNELS)
+
     def predict(self, packs: list[Pack]) -> list[dict]:
         return list(self.pool.map(lambda t: predict(t, packs, self.m), self.trials))
 
