@@ -4,40 +4,49 @@ Data flow: trunk pose table or motion-capture trial -> TrunkMotion (C2 splines) 
 -> PackResponse; a replay compares it with the measured pack over gait cycles. The package's rooms, lowest first
 (docs/layout.md): ``model`` <- ``engines`` and ``lab`` <- ``workflows`` <- ``outputs`` <- ``cli``. This module is
 the public API: the core and the workflows the README shows, importable from ``packmj`` itself.
+
+The names load on first use (PEP 562): ``import packmj`` and the command line, which imports only the
+command it runs, start without loading the engines and SciPy's integrators they do not need.
 """
 
-from packmj.engines.simulate import make_engine, simulate, steady_state
-from packmj.engines.steady import SteadyState
-from packmj.errors import PackmjError
-from packmj.lab.markermap import MarkerMap, load_marker_map
-from packmj.lab.trial import Trial, load_trial, read_trial
-from packmj.model.effects import make_effect
-from packmj.model.gait import WalkingGait, walking_trunk_motion
-from packmj.model.pack import G_MPS2, Pack, Suspension, default_pack, load_pack, pack_to_toml, static_state
-from packmj.model.response import OUTPUT_COLUMNS, PackResponse, write_response_csv
-from packmj.model.trunk import TRUNK_COLUMNS, TrunkMotion, read_trunk_table
-from packmj.version import __version__
-from packmj.workflows.discovery import discover_files, write_discovery
-from packmj.workflows.identify import (
-    gait_series,
-    identify_gait,
-    identify_rig_harmonic,
-    identify_rig_time_domain,
-    write_fit,
-)
-from packmj.workflows.replay import replay, write_replay
-from packmj.workflows.rig import read_rig_data, simulate_rig
-from packmj.workflows.synth import synthesize, write_synth
+from __future__ import annotations
 
-__all__ = [
-    # the model and the engines
-    "G_MPS2", "OUTPUT_COLUMNS", "TRUNK_COLUMNS", "Pack", "PackResponse", "PackmjError", "SteadyState", "Suspension",
-    "TrunkMotion", "WalkingGait", "default_pack", "load_pack", "make_effect", "make_engine", "pack_to_toml",
-    "read_trunk_table", "simulate", "static_state", "steady_state", "walking_trunk_motion", "write_response_csv",
-    # the lab
-    "MarkerMap", "Trial", "load_marker_map", "load_trial", "read_trial",
-    # the workflows
-    "replay", "write_replay", "discover_files", "write_discovery", "synthesize", "write_synth", "simulate_rig",
-    "read_rig_data", "identify_rig_harmonic", "identify_rig_time_domain", "gait_series", "identify_gait",
-    "write_fit", "__version__",
-]
+import importlib
+
+#: The public API: each module and the names it defines that ``packmj`` offers.
+_SOURCES = {
+    "packmj.engines.simulate": ("make_engine", "simulate", "steady_state"),
+    "packmj.engines.steady": ("SteadyState",),
+    "packmj.errors": ("PackmjError",),
+    "packmj.lab.markermap": ("MarkerMap", "load_marker_map"),
+    "packmj.lab.trial": ("Trial", "load_trial", "read_trial"),
+    "packmj.model.effects": ("make_effect",),
+    "packmj.model.gait": ("WalkingGait", "walking_trunk_motion"),
+    "packmj.model.pack": ("G_MPS2", "Pack", "Suspension", "default_pack", "load_pack", "pack_to_toml", "static_state"),
+    "packmj.model.response": ("OUTPUT_COLUMNS", "PackResponse", "write_response_csv"),
+    "packmj.model.trunk": ("TRUNK_COLUMNS", "TrunkMotion", "read_trunk_table"),
+    "packmj.version": ("__version__",),
+    "packmj.workflows.discovery": ("discover_files", "write_discovery"),
+    "packmj.workflows.identify": ("gait_series", "identify_gait", "identify_rig_harmonic", "identify_rig_time_domain",
+                                  "write_fit"),
+    "packmj.workflows.replay": ("replay", "write_replay"),
+    "packmj.workflows.rig": ("read_rig_data", "simulate_rig"),
+    "packmj.workflows.synth": ("synthesize", "write_synth"),
+}
+_MODULE_OF = {name: module for module, names in _SOURCES.items() for name in names}
+
+__all__ = [name for names in _SOURCES.values() for name in names]
+
+
+def __getattr__(name: str):
+    """``packmj.NAME``: import the module that defines the public NAME on first use (PEP 562)."""
+    module = _MODULE_OF.get(name)
+    if module is None:
+        raise AttributeError(f"module 'packmj' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -43,13 +43,14 @@ def write_parquet(path: Path, n_rows: int, rate_hz: float = 100.0) -> None:
 
 
 def refuse(table: Path, out: Path) -> tuple[float, float, int, str]:
-    """(wall s, import s, main() s, peak RSS MB of the child, exit code, stderr) of packmj simulate on the table."""
+    """(wall s, (import s of packmj.cli, of the command's module), main() s, peak RSS MB of the child, exit code,
+    stderr) of packmj simulate on the table."""
     t0 = time.perf_counter()
     r = subprocess.run([sys.executable, "-c", CHILD, str(table), str(ROOT / "models" / "default_pack.toml"),
                         str(out)], capture_output=True, text=True)
     dt = time.perf_counter() - t0
-    imports_s, main_s, peak_kb = (float(x) for x in r.stdout.split())
-    return dt, imports_s, main_s, peak_kb / 1024.0, int(r.returncode), r.stderr
+    cli_s, command_s, main_s, peak_kb = (float(x) for x in r.stdout.split())
+    return dt, (cli_s, command_s), main_s, peak_kb / 1024.0, int(r.returncode), r.stderr
 
 
 #: The child: packmj's command line in a fresh interpreter, timing its imports and its main() apart.
@@ -58,13 +59,15 @@ import resource, sys, time
 t0 = time.perf_counter()
 from packmj.cli import main
 t1 = time.perf_counter()
-code = main(["simulate", sys.argv[1], "--pack", sys.argv[2], "--out", sys.argv[3]])
+import packmj.cli.simulate  # what main() imports for the command (packmj.cli.COMMANDS): timed apart
 t2 = time.perf_counter()
+code = main(["simulate", sys.argv[1], "--pack", sys.argv[2], "--out", sys.argv[3]])
+t3 = time.perf_counter()
 try:  # this process's own high-water mark (ru_maxrss keeps the parent's across fork + exec)
     peak_kb = next(int(x.split()[1]) for x in open("/proc/self/status") if x.startswith("VmHWM:"))
 except (OSError, StopIteration):
     peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-print(t1 - t0, t2 - t1, peak_kb)
+print(t1 - t0, t2 - t1, t3 - t2, peak_kb)
 sys.exit(code)
 """
 
@@ -87,8 +90,9 @@ def main():
             one_line = len(err.strip().splitlines()) == 1 and err.startswith("packmj: error: ")
             print(f"  refused: exit {code}, one line {one_line}, out written {(d / 'out.csv').exists()}: "
                   f"{err.strip()[:110]}")
-            print(f"  refusal (packmj main) {main_s:.3f} s, time/target = {main_s / TARGET_S:.3f}; whole process "
-                  f"{dt:.2f} s, of which importing packmj's command line {imports_s:.2f} s")
+            print(f"  refusal (packmj main, after the imports) {main_s:.3f} s; whole process {dt:.2f} s, "
+                  f"time/target = {dt / TARGET_S:.2f}, of which importing packmj.cli {imports_s[0]:.2f} s and the "
+                  f"command's module with its libraries {imports_s[1]:.2f} s")
             print(f"  peak RSS {mb:.0f} MB (whole process, interpreter and libraries included), "
                   f"RSS/target = {mb / TARGET_MB:.2f}")
             if code != 2 or not one_line:

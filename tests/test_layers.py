@@ -9,7 +9,10 @@ them.
 
 from __future__ import annotations
 
+import argparse
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -184,3 +187,37 @@ def test_every_package_is_installed():
 
     listed = set(tomllib.loads((PKG.parent / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
     assert PACKAGES - listed == set(), f"packages missing from pyproject.toml: {sorted(PACKAGES - listed)}"
+
+
+def test_the_command_table_names_every_command_of_its_module():
+    """cli.COMMANDS (which module a command word loads) agrees with the words each module's register() adds."""
+    from packmj import cli
+
+    found = {}
+    for word, name in cli.COMMANDS.items():
+        (module,) = cli.command_modules([word])
+        assert module.__name__ == f"packmj.cli.{name}"
+        sub = argparse.ArgumentParser().add_subparsers()
+        module.register(sub)
+        found.update({w: name for w in sub.choices})
+    assert found == cli.COMMANDS
+    assert len(cli.command_modules(["--help"])) == len(set(cli.COMMANDS.values()))
+
+
+LIGHT_START = """
+import sys
+import packmj
+assert "scipy" not in sys.modules and "mujoco" not in sys.modules, "import packmj loaded the engines"
+from packmj.cli import build_parser
+build_parser(["gait", "out.csv"])
+assert "matplotlib" not in sys.modules and "packmj.outputs.figures" not in sys.modules, "gait loaded the figures"
+assert "packmj.cli.demo" not in sys.modules and "packmj.workflows.discovery" not in sys.modules
+assert packmj.TrunkMotion.__name__ == "TrunkMotion" and "TrunkMotion" in dir(packmj)
+"""
+
+
+def test_import_and_one_command_load_only_what_they_need():
+    """``import packmj`` loads no engine (its names load on first use), and a command imports only its own module
+    (a fresh interpreter: this test process has imported everything)."""
+    r = subprocess.run([sys.executable, "-c", LIGHT_START], check=False, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr

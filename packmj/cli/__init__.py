@@ -6,6 +6,8 @@ inspect), :mod:`~packmj.cli.report`, :mod:`~packmj.cli.view`, :mod:`~packmj.cli.
 :mod:`~packmj.cli.synth`, :mod:`~packmj.cli.rig` (rig simulate, identify rig, identify gait) and
 :mod:`~packmj.cli.demo`; :mod:`~packmj.cli.common` holds what they share (option groups, path checks).
 
+Only the module of the command that runs is imported (:data:`COMMANDS`), after the signal handlers are in place.
+
 :func:`main` handles SIGINT and SIGTERM while a command runs: either signal interrupts the run by an exception
 (``KeyboardInterrupt``, :class:`Terminated`) that unwinds it, every temporary file is removed (``packmj.files``),
 earlier outputs stay as they were, and the user reads one line ``packmj: interrupted``; exit code 130 (SIGINT) or
@@ -15,19 +17,23 @@ earlier outputs stay as they were, and the user reads one line ``packmj: interru
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import signal
 import sys
 import threading
 from contextlib import contextmanager
 
-from packmj.cli import demo, discover, replay, report, rig, simulate, synth, view
 from packmj.errors import PackmjError
 from packmj.files import interrupt, reset_interruption
 from packmj.version import __version__
 
-#: The command modules, in the order ``packmj --help`` lists their commands.
-COMMANDS = (simulate, replay, report, view, discover, synth, rig, demo)
+#: Each command word and the module of ``packmj.cli`` that defines it (its ``register`` adds the parser), in the
+#: order ``packmj --help`` lists them. A run imports only the module of its command (and ``packmj --help`` all of
+#: them): a command starts without loading what the others need (figures, the engines, the lab's readers).
+COMMANDS = {"simulate": "simulate", "gait": "simulate", "replay": "replay", "inspect": "replay", "report": "report",
+            "view": "view", "discover": "discover", "synth": "synth", "rig": "rig", "identify": "rig",
+            "demo": "demo"}
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -38,8 +44,22 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(2, f"packmj: error: {self.prog}: {message} (see {self.prog} --help)\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The ``packmj`` argument parser, with every command's subparser.
+def command_modules(argv: list[str] | None = None) -> list:
+    """The command modules a command line needs: its command's, or all of them when it names none that exists
+    (``packmj --help``, a mistyped command: argparse then lists every command)."""
+    words = [a for a in (sys.argv[1:] if argv is None else argv) if not a.startswith("-")]
+    wanted = [COMMANDS[words[0]]] if words and words[0] in COMMANDS else dict.fromkeys(COMMANDS.values())
+    return [importlib.import_module(f"packmj.cli.{name}") for name in wanted]
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The ``packmj`` argument parser, with the subparsers of the commands that the command line may name.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The command line to be parsed (default: the process's): only the modules it needs are imported
+        (:func:`command_modules`). ``build_parser([])`` has every command.
 
     Returns
     -------
@@ -50,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
                                 "(Ren, Jones & Howard 2013) computed with MuJoCo from trunk motion.")
     p.add_argument("--version", action="version", version=f"packmj {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
-    for module in COMMANDS:
+    for module in command_modules(argv):
         module.register(sub)
     return p
 
@@ -142,7 +162,7 @@ def _note_signals_only() -> None:
 def _command(argv: list[str] | None) -> int:
     """Parse and run the command; bad input (PackmjError, OSError) is one line and exit code 2, unless the run was
     interrupted (then it is a consequence of the interruption: raised, for main to say so)."""
-    args = build_parser().parse_args(argv)
+    args = build_parser(argv).parse_args(argv)
     try:
         return args.func(args)
     except PackmjError as e:
