@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import stat
+import sys
 import tempfile
 import threading
 import tomllib
@@ -20,6 +21,26 @@ from pathlib import Path
 import numpy as np
 
 from packmj.errors import PackmjError
+
+#: Floats in packmj's CSV tables: 17 significant digits, which read back exactly.
+CSV_FLOAT_FORMAT = "%.17g"
+
+
+def write_csv(path: str | Path | None, table) -> None:
+    """A table (a pandas DataFrame) as CSV without its index, floats as CSV_FLOAT_FORMAT: to ``path`` atomically
+    (:func:`write_atomic`), or with ``path`` None to standard output, whole, after it is formatted (a reader that
+    stops reading early is an OSError naming ``-``)."""
+    if path is not None:
+        write_atomic(path, lambda tmp: table.to_csv(tmp, index=False, float_format=CSV_FLOAT_FORMAT))
+        return
+    text = table.to_csv(index=False, float_format=CSV_FLOAT_FORMAT)
+    raise_if_interrupted()
+    try:
+        sys.stdout.write(text)
+        sys.stdout.flush()
+    except BrokenPipeError:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error when Python exits
+        raise PackmjError("-: standard output was closed before the whole table was written") from None
 
 
 def json_safe(o):
@@ -44,7 +65,7 @@ def json_safe(o):
 def check_not_inputs(outputs, inputs) -> None:
     """Refuse to write over any input file (the same file under another name included): a PackmjError naming both."""
     ins = {Path(p).resolve(): p for p in inputs if p}
-    for o in outputs:
+    for o in filter(None, outputs):  # None: standard output
         q = Path(o).resolve()
         if q in ins:
             raise PackmjError(f"{o}: would overwrite the input {ins[q]}; choose another output name or folder")

@@ -16,6 +16,7 @@ signals from then on; Linux only.
 
 from __future__ import annotations
 
+import io
 import os
 import re
 import shutil
@@ -28,8 +29,10 @@ import time
 import traceback
 from pathlib import Path
 
+import pandas as pd
 import pytest
 
+import packmj as pm
 import packmj.cli as cli
 import packmj.cli.simulate as cli_simulate
 from packmj.cli import Terminated, main
@@ -149,12 +152,25 @@ def test_symlink_to_a_fifo_folder_missing_folder_or_loop_is_refused(tmp_path, ca
     assert stat.S_ISFIFO(os.lstat(fifo).st_mode) and not any(d.iterdir()) and not tmp_files(tmp_path)
 
 
-def test_dash_is_refused_not_written_as_a_file(tmp_path, capsys, monkeypatch):
+def test_dash_is_standard_output_for_one_table_and_refused_elsewhere(tmp_path, capsys, monkeypatch):
+    """gait and simulate write their one table to standard output (and nothing else there); every other output
+    refuses -, and ./- is a file called -."""
     monkeypatch.chdir(tmp_path)
-    refused(capsys, ["gait", "-"], "-: standard output is not an output of packmj", "./- for a file named -")
-    refused(capsys, ["replay", C3D, "--pack", PACK, "--out", "-"], "expected an output folder")
+    code, out, err = run(capsys, "gait", "-", "--cycles", "1", "--rate", "100")
+    gait = pd.read_csv(io.StringIO(out))
+    assert code == 0 and err == "" and list(gait.columns) == list(pm.TRUNK_COLUMNS) and len(gait) > 100
     assert not list(tmp_path.iterdir())
-    assert run(capsys, "gait", "./-", "--cycles", "1")[0] == 0 and (tmp_path / "-").is_file()
+    (tmp_path / "g.csv").write_text(out)
+    code, out, err = run(capsys, "simulate", "g.csv", "--pack", PACK, "--out", "-", "--quiet")
+    resp = pd.read_csv(io.StringIO(out))
+    assert code == 0 and err == "" and list(resp.columns[:len(pm.OUTPUT_COLUMNS)]) == list(pm.OUTPUT_COLUMNS)
+    assert len(resp) == len(gait) and sorted(p.name for p in tmp_path.iterdir()) == ["g.csv"]
+    refused(capsys, ["rig", "simulate", PACK, "--out", "-"], "-: standard output is not an output of packmj",
+            "./- for a file")
+    refused(capsys, ["replay", C3D, "--pack", PACK, "--out", "-"], "expected an output folder")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["g.csv"]
+    assert run(capsys, "gait", "./-", "--cycles", "1", "--rate", "100")[0] == 0
+    assert (tmp_path / "-").read_text() == (tmp_path / "g.csv").read_text()  # the same table, byte for byte
 
 
 @pytest.mark.parametrize("kind,mode", [("a character device", stat.S_IFCHR | 0o666),

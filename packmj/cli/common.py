@@ -27,11 +27,14 @@ from packmj.model.pack import load_pack
 _NO_STDOUT = "-: standard output is not an output of packmj (outputs are whole files); expected {}"
 
 
-def output_path(path: str) -> Path:
+def output_path(path: str, stdout: bool = False) -> Path | None:
     """An output file, checked before any work: a regular file or a new name in an existing folder, or a symbolic
-    link to one (written through: the file it names is replaced, the link stays); ``-``, a folder, a device, a
-    FIFO or a socket is refused, naming the path and what was expected."""
+    link to one (written through: the file it names is replaced, the link stays); a folder, a device, a FIFO or a
+    socket is refused, naming the path and what was expected. ``-`` is standard output (None) where the command
+    writes one table (``stdout``), and refused elsewhere."""
     if str(path) == "-":
+        if stdout:
+            return None
         raise PackmjError(_NO_STDOUT.format("a file name (./- for a file named -)"))
     p = Path(path)
     writable_target(p)

@@ -12,7 +12,7 @@ import numpy as np
 from packmj.engines.simulate import make_engine
 from packmj.engines.steady import steady_state_paper, steady_state_shooting
 from packmj.errors import PackmjError
-from packmj.files import write_atomic
+from packmj.files import write_atomic, write_csv
 from packmj.lab.markermap import load_marker_map
 from packmj.model.gait import WalkingGait, walking_trunk_motion
 from packmj.model.pack import default_pack, load_pack, pack_to_toml
@@ -91,7 +91,7 @@ def run_demo(out: Path, *, n_cycles: int = 10) -> dict:
     print(f"  MuJoCo vs analytic engine: max relative difference {rel:.1e}"
           f"{'' if summary['native_drive'] else ' (Python callback: no C compiler)'}")
     summary["virtual_lab"] = _virtual_lab(out, gait, pack, n_cycles)
-    write_atomic(out / "trunk_motion.csv", lambda t: trunk.table().to_csv(t, index=False, float_format="%.17g"))
+    write_csv(out / "trunk_motion.csv", trunk.table())
     write_atomic(out / "pack.toml", lambda t: Path(t).write_text(pack_to_toml(pack, "packmj default pack")))
     write_response_csv(resp, out / "response.csv")
     write_response_csv(ss, out / "steady_state.csv")

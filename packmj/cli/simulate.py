@@ -5,16 +5,15 @@ from __future__ import annotations
 from packmj.cli.common import engine, finite, output_path, pack_file, quiet
 from packmj.engines.simulate import STEADY_METHODS, simulate
 from packmj.errors import PackmjError
-from packmj.files import check_not_inputs, write_atomic
+from packmj.files import check_not_inputs, write_csv
 from packmj.model.gait import WalkingGait, walking_trunk_motion
 from packmj.model.pack import load_pack
-from packmj.model.response import write_response_csv
 from packmj.model.trunk import MAX_TABLE_ROWS, read_trunk_table
 from packmj.progress import Progress
 
 
 def cmd_simulate(args) -> int:
-    out = output_path(args.out)
+    out = output_path(args.out, stdout=True)
     check_not_inputs([out], [args.trunk_table, args.pack])
     pack = load_pack(args.pack)
     trunk = read_trunk_table(args.trunk_table, periodic=args.steady_state)
@@ -22,7 +21,9 @@ def cmd_simulate(args) -> int:
     with Progress(None, "steady state", quiet=args.quiet or not args.steady_state) as prog:
         resp = simulate(pack, trunk, engine=args.engine, steady=args.steady_state, steady_method=args.steady_method,
                         dt_max_s=args.dt_max, progress=prog)
-    write_response_csv(resp, out)
+    write_csv(out, resp.to_frame())
+    if out is None:  # the table is all that goes to standard output
+        return 0
     msg = (f"packmj simulate: {len(resp.time_s)} samples, engine {args.engine}, u {1e3 * resp.u_m.min():.2f} .. "
            f"{1e3 * resp.u_m.max():.2f} mm, Fp_y {resp.Fp_N[:, 1].min():.1f} .. {resp.Fp_N[:, 1].max():.1f} N")
     if args.steady_state:
@@ -38,7 +39,7 @@ RATE_RANGE_HZ = (1.0, 10_000.0)
 
 
 def cmd_gait(args) -> int:
-    out = output_path(args.out)
+    out = output_path(args.out, stdout=True)
     if args.cycles < 1:
         raise PackmjError(f"--cycles {args.cycles}: expected at least 1 cycle")
     if not (0.2 <= args.speed <= 3.0) or not (1.0 <= args.step_frequency <= 3.5):
@@ -53,8 +54,9 @@ def cmd_gait(args) -> int:
                           f"{MAX_TABLE_ROWS:.0e}): generate fewer strides or split the walk")
     tr = walking_trunk_motion(g, n_cycles=args.cycles, sample_rate_hz=args.rate)
     df = tr.table()
-    write_atomic(out, lambda tmp: df.to_csv(tmp, index=False, float_format="%.17g"))
-    print(f"wrote {out}: {args.cycles} strides of {g.stride_period_s:.3f} s at {args.speed} m/s, {len(df)} samples")
+    write_csv(out, df)
+    if out is not None:
+        print(f"wrote {out}: {args.cycles} strides of {g.stride_period_s:.3f} s at {args.speed} m/s, {len(df)} samples")
     return 0
 
 

@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 
 from packmj.errors import PackmjError
-from packmj.files import write_atomic
+from packmj.files import write_csv
 
 #: The simulate output columns, in order (docs/formats.md#simulate-output). More may follow them.
 OUTPUT_COLUMNS = (
@@ -120,8 +120,7 @@ def write_response_csv(resp: PackResponse, path: str | Path) -> None:
     PackmjError
         The output folder does not exist, ``path`` is a folder, or the file cannot be written.
     """
-    df = resp.to_frame()
-    write_atomic(path, lambda tmp: df.to_csv(tmp, index=False, float_format="%.17g"))
+    write_csv(path, resp.to_frame())
 
 
 #: Channels compared over the gait cycle (simulate-output names).
