@@ -26,12 +26,17 @@ from packmj.errors import PackmjError
 CSV_FLOAT_FORMAT = "%.17g"
 
 
+def csv_writer(table):
+    """A writer for :func:`write_all_atomic`: the table (a pandas DataFrame) as CSV without its index, floats as
+    CSV_FLOAT_FORMAT."""
+    return lambda tmp: table.to_csv(tmp, index=False, float_format=CSV_FLOAT_FORMAT)
+
+
 def write_csv(path: str | Path | None, table) -> None:
-    """A table (a pandas DataFrame) as CSV without its index, floats as CSV_FLOAT_FORMAT: to ``path`` atomically
-    (:func:`write_atomic`), or with ``path`` None to standard output, whole, after it is formatted (a reader that
+    """A table (a pandas DataFrame) as CSV (:func:`csv_writer`): to ``path`` atomically, or with ``path`` None to standard output, whole, after it is formatted (a reader that
     stops reading early is an OSError naming ``-``)."""
     if path is not None:
-        write_atomic(path, lambda tmp: table.to_csv(tmp, index=False, float_format=CSV_FLOAT_FORMAT))
+        write_atomic(path, csv_writer(table))
         return
     text = table.to_csv(index=False, float_format=CSV_FLOAT_FORMAT)
     raise_if_interrupted()
@@ -242,6 +247,7 @@ def write_all_atomic(writers: dict) -> None:
     raise_if_interrupted()
     targets = {path: writable_target(path) for path in writers}  # every path refused before anything is made
     tmps, path = [], None
+    _Journal.writing += 1  # a write_all_atomic inside a writer writes onto one of these temporaries
     try:
         for path, write in writers.items():
             target = targets[path]
@@ -256,14 +262,105 @@ def write_all_atomic(writers: dict) -> None:
             for (_, target), path in zip(tmps, writers):
                 _still_writable(Path(path), target)
             for tmp, target in tmps:
-                os.replace(tmp, target)
+                _replace(tmp, target)
             tmps = []
     except OSError as e:
         raise PackmjError(f"{path or e.filename or 'output'}: cannot write ({e.strerror or e})") from None
     finally:
+        _Journal.writing -= 1
         with interrupts_held():
             for tmp, _ in tmps:
                 Path(tmp).unlink(missing_ok=True)
+
+
+# -- several writes as one -----------------------------------------------------------------------------------------
+
+
+class _Journal:
+    """What an :func:`all_or_nothing` block changed, to undo: files renamed into place (with the backup of the file
+    each replaced, or None) and folders made, in order."""
+
+    #: How deeply write_all_atomic calls are nested: only the outermost renames onto real outputs.
+    writing = 0
+
+    def __init__(self):
+        self.steps: list[tuple[Path, str | None]] = []  # (file, its backup) or (folder, "dir")
+
+    def undo(self) -> None:
+        for path, backup in reversed(self.steps):
+            try:
+                if backup == "dir":
+                    path.rmdir()  # only if empty: a file someone else put there stays
+                elif backup is None:
+                    path.unlink(missing_ok=True)
+                else:
+                    os.replace(backup, path)
+            except OSError:
+                pass
+        self.steps = []
+
+    def commit(self) -> None:
+        if _JOURNALS:  # nested: the outer block decides
+            _JOURNALS[-1].steps += self.steps
+            return
+        for _, backup in self.steps:
+            if backup not in (None, "dir"):
+                Path(backup).unlink(missing_ok=True)
+
+
+#: The open all_or_nothing blocks (main thread), innermost last.
+_JOURNALS: list[_Journal] = []
+
+
+def _replace(tmp: str, target: Path) -> None:
+    """Rename a finished temporary onto its target; inside :func:`all_or_nothing`, a file it replaces is kept aside
+    (``.NAME.*.bak``) until the block ends."""
+    if _JOURNALS and _in_main_thread() and _Journal.writing == 1:
+        backup = None
+        if os.path.lexists(target):
+            fd, backup = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".bak", dir=target.parent)
+            os.close(fd)
+            os.replace(target, backup)
+        _JOURNALS[-1].steps.append((target, backup))
+    os.replace(tmp, target)
+
+
+def make_dir(path: str | Path) -> Path:
+    """An output folder, made with its missing parents; inside :func:`all_or_nothing`, removed again (if still
+    empty) when the block fails."""
+    path = Path(path)
+    missing = [p for p in (path, *path.parents) if not p.exists()][::-1]
+    with interrupts_held():
+        for p in missing:
+            try:
+                p.mkdir()
+            except FileExistsError:
+                continue
+            except OSError as e:
+                raise PackmjError(f"{p}: cannot make the output folder ({e.strerror or e})") from None
+            if _JOURNALS and _in_main_thread():
+                _JOURNALS[-1].steps.append((p, "dir"))
+    return path
+
+
+@contextmanager
+def all_or_nothing():
+    """Every output written inside the block (by :func:`write_all_atomic` and :func:`make_dir`), or none: when the
+    block fails or is interrupted, the files it wrote are removed, the files they replaced are back and the
+    folders it made are removed; when it succeeds, the replaced files are deleted. For commands that write in
+    steps (one step reading what the one before wrote). In the main thread; nested blocks are one."""
+    journal = _Journal()
+    _JOURNALS.append(journal)
+    try:
+        yield
+    except BaseException:
+        _JOURNALS.remove(journal)
+        with interrupts_held():
+            journal.undo()
+        raise
+    _JOURNALS.remove(journal)
+    with interrupts_held():
+        journal.commit()
 
 
 def read_toml(path: str | Path, what: str) -> dict:

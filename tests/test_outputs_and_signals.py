@@ -38,9 +38,11 @@ import packmj.cli.simulate as cli_simulate
 from packmj.cli import Terminated, main
 from packmj.errors import PackmjError
 from packmj.files import (
+    all_or_nothing,
     file_kind,
     interrupt,
     interrupts_held,
+    make_dir,
     output_target,
     reset_interruption,
     write_all_atomic,
@@ -72,7 +74,8 @@ def refused(capsys, argv, *expect):
 
 
 def tmp_files(folder: Path) -> list[Path]:
-    return [p for p in folder.rglob("*") if p.name.endswith(".tmp")]
+    """Temporaries and the backups of an all-or-nothing block."""
+    return [p for p in folder.rglob("*") if p.name.endswith((".tmp", ".bak"))]
 
 
 # ================================================================================ part 1: special output paths
@@ -231,6 +234,62 @@ def test_an_interrupted_writer_leaves_no_temporary_and_earlier_outputs(tmp_path)
     with pytest.raises(Terminated):
         write_all_atomic({a: lambda tmp: Path(tmp).write_text("new a"), b: cut})
     assert a.read_text() == "a before" and b.read_text() == "b before" and not tmp_files(tmp_path)
+
+
+def _steps(tmp_path: Path, stop=None):
+    """Three writes in steps, as demo does: a file replaced, a folder made with a new file in it, a file made."""
+    (tmp_path / "old.csv").write_text("old before")
+    write_atomic(tmp_path / "old.csv", lambda tmp: Path(tmp).write_text("old new"))
+    make_dir(tmp_path / "sub" / "deeper")
+    write_atomic(tmp_path / "sub" / "deeper" / "a.csv", lambda tmp: Path(tmp).write_text("a"))
+    if stop is not None:
+        raise stop
+    write_atomic(tmp_path / "b.csv", lambda tmp: Path(tmp).write_text("b"))
+
+
+@pytest.mark.parametrize("stop", [Terminated(), KeyboardInterrupt(), PackmjError("bad")], ids=type)
+def test_a_block_of_writes_that_fails_leaves_everything_as_it_was(tmp_path, stop):
+    (tmp_path / "old.csv").write_text("old before")
+    inode = (tmp_path / "old.csv").stat().st_ino
+    with pytest.raises(type(stop)), all_or_nothing():
+        _steps(tmp_path, stop)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["old.csv"]
+    assert (tmp_path / "old.csv").read_text() == "old before" and (tmp_path / "old.csv").stat().st_ino == inode
+
+
+def test_a_block_of_writes_that_succeeds_keeps_them_all_and_no_backup(tmp_path):
+    with all_or_nothing():
+        _steps(tmp_path)
+    assert (tmp_path / "old.csv").read_text() == "old new" and (tmp_path / "b.csv").read_text() == "b"
+    assert (tmp_path / "sub" / "deeper" / "a.csv").read_text() == "a" and not tmp_files(tmp_path)
+
+
+def test_a_nested_block_is_undone_with_the_outer_one(tmp_path):
+    with pytest.raises(Terminated), all_or_nothing():
+        with all_or_nothing():
+            _steps(tmp_path)
+        assert (tmp_path / "b.csv").exists()
+        raise Terminated
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["old.csv"] and (tmp_path / "old.csv").read_text() == \
+        "old before"
+
+
+def test_a_writer_that_writes_atomically_onto_its_temporary_leaves_nothing(tmp_path):
+    """write_c3d writes atomically too: called on write_all_atomic's temporary, that is not an output to undo."""
+    (tmp_path / "t.c3d").write_text("before")
+    with pytest.raises(Terminated), all_or_nothing():
+        write_atomic(tmp_path / "t.c3d", lambda tmp: write_atomic(tmp, lambda t2: Path(t2).write_text("new")))
+        assert (tmp_path / "t.c3d").read_text() == "new"
+        raise Terminated
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["t.c3d"] and (tmp_path / "t.c3d").read_text() == "before"
+
+
+def test_a_folder_someone_else_filled_is_not_removed(tmp_path):
+    with pytest.raises(Terminated), all_or_nothing():
+        make_dir(tmp_path / "made")
+        (tmp_path / "made" / "theirs.txt").write_text("not ours")
+        raise Terminated
+    assert (tmp_path / "made" / "theirs.txt").read_text() == "not ours"
 
 
 def test_an_interruption_a_library_swallows_still_stops_the_writes(tmp_path):
@@ -482,7 +541,10 @@ def refs(tmp_path_factory):
             assert main(argv) == 0  # a first run pays for first uses (model compiles, the C3D reader)
         t0 = time.perf_counter()
         assert main(argv) == 0
-        out[name] = (argv, folder, _outputs(folder), time.perf_counter() - t0)
+        outputs = _outputs(folder)
+        if name in VARYING:  # the demo's summaries carry wall times: complete, not equal
+            outputs = dict.fromkeys(outputs)
+        out[name] = (argv, folder, outputs, time.perf_counter() - t0)
     return out
 
 
@@ -493,7 +555,10 @@ COMMANDS = {
     "rig": ["rig", "simulate", PACK, "--out", "{out}/rig.csv"],
     "simulate": ["simulate", "{trunk}", "--pack", PACK, "--out", "{out}/response.csv"],
     "replay": ["replay", C3D, "--pack", PACK, "--out", "{out}", "--sim", "continuous", "--opensim"],
+    "demo": ["demo", "--out", "{out}"],
 }
+#: Outputs whose bytes differ from run to run (timings): compared for completeness only.
+VARYING = {"demo": None}
 
 
 def _case_folder(tmp_path: Path, refs, name: str, *, fresh: bool):
@@ -502,7 +567,7 @@ def _case_folder(tmp_path: Path, refs, name: str, *, fresh: bool):
     folder = tmp_path / "out"
     if not fresh:
         shutil.copytree(ref_folder, folder)
-    elif name != "replay":  # replay makes its folder; the others need one
+    elif name not in ("replay", "demo"):  # replay and demo make their folders; the others need one
         folder.mkdir()
     return [a.replace(str(ref_folder), str(folder)) for a in argv], folder, reference, duration
 
@@ -519,6 +584,8 @@ FORKED = [
     *[("replay", (TERM, INT)[i % 2], f, False) for i, f in enumerate((0.0, 0.15, 0.3, 0.45, 0.6))],
     *[("replay", s, ("write", 0.0), False) for s in (TERM, INT)],
     ("replay", INT, 0.2, True), ("replay", TERM, 0.5, True), ("replay", TERM, ("write", 0.0), True),
+    *[("demo", s, f, False) for s, f in ((TERM, 0.2), (INT, 0.6), (TERM, 0.85), (INT, ("write", 0.0)))],
+    ("demo", TERM, 0.7, True),
 ]
 
 
@@ -535,7 +602,7 @@ def test_forked_run_interrupted(tmp_path, refs, case):
     argv, folder, reference, duration = _case_folder(tmp_path, refs, name, fresh=fresh)
     when = when if isinstance(when, tuple) else when * duration
     interrupted_run(argv, tmp_path, folder, signum, when, real=False, reference=reference,
-                    made_by_run=fresh and name == "replay")
+                    made_by_run=fresh and name in ("replay", "demo"))
 
 
 #: ``python -m packmj``: the write phase of a long trunk table, a short rig run, and a replay writing every output

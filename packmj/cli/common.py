@@ -11,12 +11,13 @@ import argparse
 import math
 import os
 import stat
+from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 
 from packmj.engines.simulate import ENGINES
 from packmj.errors import PackmjError
-from packmj.files import file_kind, interrupts_held, output_target, writable_target
+from packmj.files import all_or_nothing, file_kind, make_dir, output_target, writable_target
 from packmj.lab.markermap import load_marker_map
 from packmj.model.pack import load_pack
 
@@ -75,35 +76,13 @@ def rrd_path(path: str, out_dir: Path | None = None) -> Path:
     return p
 
 
-class NewDir:
-    """Create an output folder for writing; remove it again if it was new and the writing failed or was
-    interrupted."""
-
-    def __init__(self, p: Path):
-        self.p, self.created = p, not p.exists()
-
-    def __enter__(self):
-        try:
-            with interrupts_held():
-                self.p.mkdir(exist_ok=True)
-        except BaseException:  # an interruption held over the mkdir: not inside the with block, so clean up here
-            self._remove()
-            raise
-        return self.p
-
-    def __exit__(self, exc_type, exc, tb):
-        if exc_type is not None:
-            self._remove()
-        return False
-
-    def _remove(self) -> None:
-        if not self.created:
-            return
-        with interrupts_held():
-            try:
-                self.p.rmdir()
-            except OSError:
-                pass
+@contextmanager
+def writing_into(out: Path):
+    """Write into an output folder, made (with its parents) if missing: every output written in the block, or none
+    of them, and a folder it made is removed again (:func:`packmj.files.all_or_nothing`)."""
+    with all_or_nothing():
+        make_dir(out)
+        yield out
 
 
 # -- option values ----------------------------------------------------------------------------------------------

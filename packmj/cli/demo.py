@@ -9,14 +9,14 @@ from pathlib import Path
 
 import numpy as np
 
+from packmj.cli.common import writing_into
 from packmj.engines.simulate import make_engine
 from packmj.engines.steady import steady_state_paper, steady_state_shooting
 from packmj.errors import PackmjError
-from packmj.files import write_atomic, write_csv
+from packmj.files import csv_writer, make_dir, write_all_atomic
 from packmj.lab.markermap import load_marker_map
 from packmj.model.gait import WalkingGait, walking_trunk_motion
 from packmj.model.pack import default_pack, load_pack, pack_to_toml
-from packmj.model.response import write_response_csv
 from packmj.outputs.figures import paper_figures
 from packmj.outputs.recording import write_recording
 from packmj.outputs.report import write_report
@@ -46,7 +46,6 @@ def run_demo(out: Path, *, n_cycles: int = 10) -> dict:
     """
     if out.exists() and not out.is_dir():
         raise PackmjError(f"{out}: exists and is not a folder")
-    out.mkdir(parents=True, exist_ok=True)
     gait = WalkingGait()
     pack = default_pack()
     t_start = time.perf_counter()
@@ -90,12 +89,14 @@ def run_demo(out: Path, *, n_cycles: int = 10) -> dict:
           f"{s['cycles_shooting']} (states agree to {s['methods_max_state_difference']:.1e})")
     print(f"  MuJoCo vs analytic engine: max relative difference {rel:.1e}"
           f"{'' if summary['native_drive'] else ' (Python callback: no C compiler)'}")
-    summary["virtual_lab"] = _virtual_lab(out, gait, pack, n_cycles)
-    write_csv(out / "trunk_motion.csv", trunk.table())
-    write_atomic(out / "pack.toml", lambda t: Path(t).write_text(pack_to_toml(pack, "packmj default pack")))
-    write_response_csv(resp, out / "response.csv")
-    write_response_csv(ss, out / "steady_state.csv")
-    write_atomic(out / "summary.json", lambda t: Path(t).write_text(json.dumps(summary, indent=2) + "\n"))
+    with writing_into(out):  # every output, or none (the virtual lab's replay reads the trial it wrote)
+        summary["virtual_lab"] = _virtual_lab(out, gait, pack, n_cycles)
+        write_all_atomic({
+            out / "trunk_motion.csv": csv_writer(trunk.table()),
+            out / "pack.toml": lambda t: Path(t).write_text(pack_to_toml(pack, "packmj default pack")),
+            out / "response.csv": csv_writer(resp.to_frame()),
+            out / "steady_state.csv": csv_writer(ss.to_frame()),
+            out / "summary.json": lambda t: Path(t).write_text(json.dumps(summary, indent=2) + "\n")})
     v = summary["virtual_lab"]
     print(f"outputs in {out.resolve()}/: trunk_motion.csv pack.toml response.csv steady_state.csv summary.json, "
           "virtual_lab/ (the measured trial), replay/ (its replay, figures, report and recording)")
@@ -109,8 +110,8 @@ def _virtual_lab(out: Path, gait: WalkingGait, pack, n_cycles: int) -> dict:
     replay folder with its figures, its HTML report and its rerun recording."""
 
     lab, rep = out / "virtual_lab", out / "replay"
-    lab.mkdir(exist_ok=True)
-    rep.mkdir(exist_ok=True)
+    make_dir(lab)
+    make_dir(rep)
     trunk, events, start = gait_source(gait, n_cycles=n_cycles)
     st = synthesize(trunk, events, CoreTruth(pack), SynthOptions(noise_m=0.5e-3, seed=1), record_from_s=start)
     files = write_synth(st, lab, name="demo_walk")

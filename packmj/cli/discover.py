@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from packmj.cli.common import NewDir, marker_map, out_dir, output_dir, pack_file, quiet, trial_inputs
+from packmj.cli.common import marker_map, out_dir, output_dir, pack_file, quiet, trial_inputs, writing_into
 from packmj.errors import PackmjError
 from packmj.model.pack import load_pack
 from packmj.progress import Progress
@@ -19,7 +19,7 @@ def cmd_discover(args) -> int:
     with Progress(None, "discover", quiet=args.quiet) as prog:
         d, _ = discover_files(args.trials, pack, mm, grf=args.grf, max_effects=args.max_effects, progress=prog)
     inputs = [*args.trials, args.pack] + ([args.markers] if args.markers else [])
-    with NewDir(out):
+    with writing_into(out):
         paths = write_discovery(d, out, inputs=inputs)
     js = d.to_json()
     print(f"packmj discover: {d.n_cycles} cycles from {len(d.trials)} trial(s): {d.effect}"

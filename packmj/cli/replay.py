@@ -6,7 +6,6 @@ from __future__ import annotations
 from pathlib import Path
 
 from packmj.cli.common import (
-    NewDir,
     cycle_side,
     engine,
     marker_map,
@@ -19,6 +18,7 @@ from packmj.cli.common import (
     rrd_file,
     rrd_path,
     trial_inputs,
+    writing_into,
 )
 from packmj.errors import PackmjError
 from packmj.files import check_not_inputs, write_all_atomic, write_atomic
@@ -66,7 +66,7 @@ def _write_replay_outputs(args, res, out: Path, rrd: Path | None, prog) -> int:
         writers.update(w)
         paths.update(p)
     check_not_inputs(writers, [*args.trials, args.pack, args.markers, *(args.grf or [])])
-    with NewDir(out):
+    with writing_into(out):
         write_all_atomic(writers)  # every output, or none
     prog.close()
     print(summary_text(res))

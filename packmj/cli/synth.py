@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from dataclasses import replace
 
-from packmj.cli.common import NewDir, finite, marker_map, out_dir, output_dir, quiet, trial_inputs
+from packmj.cli.common import finite, marker_map, out_dir, output_dir, quiet, trial_inputs, writing_into
 from packmj.errors import PackmjError
 from packmj.files import check_not_inputs
 from packmj.lab.kinematics import lab_to_paper
@@ -53,7 +53,7 @@ def cmd_synth(args) -> int:
         prog.status("the truth pack and its markers")
         st = synthesize(trunk, events, CoreTruth(pack), opts, name=args.name, record_from_s=start, x0=x0)
         prog.status("writing")
-        with NewDir(out):
+        with writing_into(out):
             paths = write_synth(st, out, name=args.name)
     u = st.truth.response.u_m
     print(f"packmj synth: {what}; {len(st.markers.time_s)} frames at {args.rate:g} Hz, {len(st.markers.labels)} "

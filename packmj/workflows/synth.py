@@ -26,7 +26,7 @@ from packmj.engines.base import half_step_grid
 from packmj.engines.chain import integrate
 from packmj.engines.simulate import cycle_steady_state, make_engine
 from packmj.errors import PackmjError
-from packmj.files import CSV_FLOAT_FORMAT, write_all_atomic
+from packmj.files import csv_writer, write_all_atomic
 from packmj.lab.c3d import write_c3d
 from packmj.lab.cycles import find_cycles
 from packmj.lab.events import GaitEvent
@@ -340,7 +340,7 @@ def write_synth(st: SynthTrial, out_dir: str | Path, *, name: str = "trial") -> 
         paths["markers"]: lambda tmp: Path(tmp).write_text(st.marker_map_toml, encoding="utf-8"),
         paths["pack"]: lambda tmp: Path(tmp).write_text(pack_to_toml(st.pack.without_effects(), header),
                                                         encoding="utf-8"),
-        paths["truth"]: lambda tmp: df.to_csv(tmp, index=False, float_format=CSV_FLOAT_FORMAT),
+        paths["truth"]: csv_writer(df),
         paths["info"]: lambda tmp: Path(tmp).write_text(json.dumps(info, indent=1), encoding="utf-8"),
     })
     return paths
