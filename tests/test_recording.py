@@ -143,8 +143,14 @@ def test_model_markers_follow_the_measured_ones_and_the_arrows_sit_where_stated(
     q = column(tab["/walk/world/measured_pack"], "Transform3D:translation")[:, 0]
     Rt = Rotation.from_quat(column(tab["/walk/world/trunk"], "Transform3D:quaternion")[:, 0]).as_matrix()
     pt = column(tab["/walk/world/trunk"], "Transform3D:translation")[:, 0]
-    r = np.einsum("nji,nj->ni", Rt, q - pt)                                      # measured pack CoM, trunk axes
     pack = pm.load_pack(paths["pack"])
+    # the recorded trunk is the simulation's (with the orientation's second low-pass); the measured u is in the
+    # trunk frame with the markers' low-pass only (Trial.measuring_trunk): within the noise of the recorded one,
+    # and exact in its own
+    r = np.einsum("nji,nj->ni", Rt, q - pt)                                      # measured pack CoM, trunk axes
+    assert np.sqrt(np.mean((r[:, 1] - pack.d_m[1] - ts["meas_u_m"]) ** 2)) < 0.5e-3
+    mt = pm.load_trial(paths["c3d"], pm.load_marker_map(paths["markers"]), pack=pack).measuring_trunk.samples
+    r = np.einsum("nji,nj->ni", mt.R_trunk_to_world, q - mt.pos_m)
     assert np.allclose(r[:, 1] - pack.d_m[1], ts["meas_u_m"], atol=2e-6)
     tb = visual_boxes(pack)["trunk_box"]
     o = column(tab["/walk/world/trunk/reaction"], "Arrows3D:origins")[:, 0]

@@ -18,7 +18,7 @@ from pathlib import Path
 from packmj.engines.simulate import ENGINES
 from packmj.errors import PackmjError
 from packmj.files import all_or_nothing, file_kind, make_dir, output_target, writable_target
-from packmj.lab.markermap import load_marker_map
+from packmj.lab.markermap import AUTO, load_marker_map
 from packmj.model.pack import load_pack
 
 # -- output paths ---------------------------------------------------------------------------------------------
@@ -26,6 +26,13 @@ from packmj.model.pack import load_pack
 
 #: What ``-`` as an output says: packmj writes whole files (renamed into place when complete), never a stream.
 _NO_STDOUT = "-: standard output is not an output of packmj (outputs are whole files); expected {}"
+
+
+def _float(opt: str, value: str) -> float:
+    try:
+        return float(value)
+    except ValueError:
+        raise PackmjError(f'{opt} {value}: expected "auto" or a number of Hz') from None
 
 
 def output_path(path: str, stdout: bool = False) -> Path | None:
@@ -106,9 +113,13 @@ def marker_map(args):
         raise PackmjError(f"--subject {subject!r}: expected a subject name (the NAME of NAME:LABEL)")
     if subject:
         mm = replace(mm, subject=subject)
-    if getattr(args, "cutoff", None) is not None:
-        finite("--cutoff", args.cutoff, 0.0, 1e4, "a cut-off frequency >= 0 Hz (0: no filter)")
-        mm = replace(mm, cutoff_hz=args.cutoff)
+    for opt, key in (("--cutoff", "cutoff"), ("--orientation-cutoff", "orientation_cutoff")):
+        value = getattr(args, key, None)
+        if value is None:
+            continue
+        if value != AUTO:
+            value = finite(opt, _float(opt, value), 0.0, 1e4, '"auto" or a cut-off frequency >= 0 Hz (0: no filter)')
+        mm = replace(mm, **{f"{key}_hz": value})
     if getattr(args, "cycle_side", None):
         mm = replace(mm, cycle_side=args.cycle_side)
     return mm

@@ -106,7 +106,10 @@ def _register_replay(subparsers) -> None:
     r.add_argument("--sim", choices=SIM_MODES, default="steady",
                    help="simulated cycle curves: each cycle's steady state (the paper's method, default) or cut "
                    "from the whole-trial simulation")
-    r.add_argument("--cutoff", type=float, metavar="HZ", help="low-pass cut-off (default 15 Hz or the map's)")
+    r.add_argument("--cutoff", metavar="HZ", help="markers' low-pass cut-off, Hz, or auto (default: the map's, "
+                   "else auto: chosen per trial by residual analysis)")
+    r.add_argument("--orientation-cutoff", metavar="HZ", help="trunk orientation's second low-pass, Hz (0: none), "
+                   "or auto (default: the map's, else auto)")
     r.add_argument("--opensim", action="store_true", help="also write DIR/<trial>_pack_loads.mot + .xml: the pack's "
                    "load on the trunk as OpenSim ExternalLoads (ground frame, Y up)")
     r.add_argument("--opensim-body", default="torso", metavar="BODY", help="OpenSim body the load is applied to "

@@ -12,11 +12,9 @@ and backward (scipy.signal.sosfiltfilt), its design cut-off raised by Winter's c
 1/(sqrt(2) - 1)^(1/4) = 1/0.802 so that the two-pass response is -3 dB at the stated cut-off (Winter,
 Biomechanics and Motor Control of Human Movement, 4th ed., 2009, sec. 3.4.4).
 
-Trunk orientation: a second zero-lag low-pass, 8 Hz by default (``lowpass_rotation``; [processing]
-orientation_cutoff_hz, 0 = off). Trunk rotations in walking carry nothing above ~5 Hz, but landmark noise in
-the orientation is differentiated twice and multiplied by the ~0.2 m lever arm to the pack: in the virtual lab
-(0.5 mm noise, 100 Hz) the simulated cycle-mean F_pz was 19 N RMS from the truth (truth range 30 N) with
-the 15 Hz marker filter alone, 4.6 N with the 8 Hz orientation filter (F_px 7.8 -> 4.1 N, M_px 1.25 -> 0.3 N m).
+Trunk orientation: a second zero-lag low-pass (``lowpass_rotation``; [processing] orientation_cutoff_hz, 0 =
+off) where its cut-off is below the markers'. Both cut-offs are chosen per trial by default
+(packmj.lab.smoothing, docs/model.md#smoothing).
 
 Velocities and accelerations (CoM, angular rate and acceleration in body axes) come from the C2 splines of
 ``TrunkMotion`` through the filtered poses (the same kinematics the engines use).
@@ -224,6 +222,16 @@ def walking_evidence(time_s: np.ndarray, trunk_m: np.ndarray) -> WalkingEvidence
                            step_period_s=lag_best)
 
 
+#: The design cut-off stays below this fraction of the Nyquist frequency.
+NYQUIST_MARGIN = 0.95
+
+
+def highest_cutoff_hz(rate_hz: float, order: int = 4) -> float:
+    """The highest cut-off :func:`lowpass` accepts at rate_hz: its design cut-off (raised by Winter's correction)
+    at NYQUIST_MARGIN of the Nyquist frequency."""
+    return NYQUIST_MARGIN * 0.5 * rate_hz * (np.sqrt(2.0) - 1.0) ** (1.0 / order)
+
+
 def lowpass(x: np.ndarray, rate_hz: float, cutoff_hz: float, *, order: int = 4, where: str = "") -> np.ndarray:
     """Zero-lag Butterworth low-pass of time-first data x (N, ...): order/2 forward + order/2 backward.
 
@@ -236,9 +244,9 @@ def lowpass(x: np.ndarray, rate_hz: float, cutoff_hz: float, *, order: int = 4, 
         raise PackmjError(f"{where}: filter order {order}: expected an even number >= 2 (zero-lag = two passes)")
     n_pass = order // 2
     design_hz = cutoff_hz / (np.sqrt(2.0) - 1.0) ** (1.0 / (2 * n_pass))
-    if design_hz >= 0.5 * rate_hz * 0.95:
+    if cutoff_hz >= highest_cutoff_hz(rate_hz, order):
         raise PackmjError(f"{where}: filter cut-off {cutoff_hz} Hz is too close to the Nyquist frequency of the "
-                          f"{rate_hz:g} Hz data; expected at most {0.95 * 0.5 * rate_hz * (np.sqrt(2) - 1) ** (1 / (2 * n_pass)):.1f} Hz")
+                          f"{rate_hz:g} Hz data; expected at most {highest_cutoff_hz(rate_hz, order):.1f} Hz")
     sos = butter(n_pass, design_hz, fs=rate_hz, output="sos")
     if len(x) <= 3 * (2 * sos.shape[0] + 1):
         raise PackmjError(f"{where}: {len(x)} samples are too few to filter")

@@ -52,10 +52,16 @@ from packmj.lab.labels import PELVIS_GROUPS, SUBSTITUTES, SYNONYMS, label_index,
 C7_TO_IJ_M = (0.14, -0.04, 0.0)
 #: Default trunk CoM offset from IJ, trunk axes, m (de Leva 1996; see module docstring).
 DEFAULT_COM_OFFSET_M = (-0.07, -0.23, 0.0)
-#: Default 2 x 2nd-order (forward-backward) Butterworth cut-off, Hz (the paper's 15 Hz).
-DEFAULT_CUTOFF_HZ = 15.0
-#: Second low-pass of the trunk orientation, Hz (module docstring of packmj.lab.kinematics); 0 switches it off.
-DEFAULT_ORIENTATION_CUTOFF_HZ = 8.0
+#: The word for a cut-off chosen from the data (packmj.lab.smoothing).
+AUTO = "auto"
+#: Default 2 x 2nd-order (forward-backward) Butterworth cut-off of the markers: chosen per trial from the data
+#: (packmj.lab.smoothing); a number in Hz (the paper's was 15) fixes it.
+DEFAULT_CUTOFF_HZ = AUTO
+#: Second low-pass of the trunk orientation: chosen per trial (packmj.lab.smoothing), or Hz; 0 switches it off.
+DEFAULT_ORIENTATION_CUTOFF_HZ = AUTO
+#: Cut-off of the foot and pelvis markers for the kinematic gait events, Hz (they are not compared with the
+#: model; [processing] cutoff_hz applies to them when it is a number).
+EVENT_CUTOFF_HZ = 15.0
 #: Longest gap filled by spline interpolation, s; longer gaps inside the analysed span are refused.
 DEFAULT_MAX_GAP_S = 0.1
 #: Vertical ground force that marks foot contact, N.
@@ -97,8 +103,8 @@ class MarkerMap:
     event_source: str = "auto"
     force_threshold_N: float = DEFAULT_FORCE_THRESHOLD_N
     cycle_side: str = "left"
-    cutoff_hz: float = DEFAULT_CUTOFF_HZ
-    orientation_cutoff_hz: float = DEFAULT_ORIENTATION_CUTOFF_HZ  # second low-pass of the trunk orientation (0: none)
+    cutoff_hz: float | str = DEFAULT_CUTOFF_HZ  # Hz, or "auto"
+    orientation_cutoff_hz: float | str = DEFAULT_ORIENTATION_CUTOFF_HZ  # second low-pass of the orientation (0: none)
     max_gap_s: float = DEFAULT_MAX_GAP_S
     source: str = "<default marker map>"
 
@@ -128,6 +134,15 @@ def _str_choice(v, where: str, choices) -> str:
 def _number(v, where: str, lo: float, hi: float) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo < v < hi:
         raise PackmjError(f"{where} = {v!r}: expected a number between {lo} and {hi}")
+    return float(v)
+
+
+def _cutoff(v, where: str) -> float | str:
+    """A cut-off: a number of Hz (0: no filter) or "auto" (chosen from the data: packmj.lab.smoothing)."""
+    if v == AUTO:
+        return AUTO
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not -1e-12 < v < 1e4:
+        raise PackmjError(f"{where} = {v!r}: expected \"auto\" or a number of Hz between 0 and 1e4")
     return float(v)
 
 
@@ -187,11 +202,9 @@ def marker_map_from_dict(doc: dict, source: str = "<marker map>") -> MarkerMap:
         kw["force_threshold_N"] = _number(ev["force_threshold_N"], f"{source}: [events] force_threshold_N", 0, 1e4)
     if "cycle_side" in ev:
         kw["cycle_side"] = _str_choice(ev["cycle_side"], f"{source}: [events] cycle_side", ("left", "right"))
-    if "cutoff_hz" in pr:
-        kw["cutoff_hz"] = _number(pr["cutoff_hz"], f"{source}: [processing] cutoff_hz", -1e-12, 1e4)
-    if "orientation_cutoff_hz" in pr:
-        kw["orientation_cutoff_hz"] = _number(pr["orientation_cutoff_hz"], f"{source}: [processing] orientation_cutoff_hz",
-                                              -1e-12, 1e4)
+    for key in ("cutoff_hz", "orientation_cutoff_hz"):
+        if key in pr:
+            kw[key] = _cutoff(pr[key], f"{source}: [processing] {key}")
     if "max_gap_s" in pr:
         kw["max_gap_s"] = _number(pr["max_gap_s"], f"{source}: [processing] max_gap_s", -1e-12, 10.0)
     return MarkerMap(**kw)

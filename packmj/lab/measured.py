@@ -138,4 +138,5 @@ def measure_trial_pack(trial, pack: Pack, *, needed_by: str) -> MeasuredPack:
     if not trial.has_pack_markers:
         raise PackmjError(f"{trial.path}: no pack markers: {needed_by} needs measured pack motion (markers on the "
                           "pack, listed in the pack file's [pack.markers]); this trial can only be simulated")
-    return measure_pack(pack, trial.trunk, trial.pack_markers_m(), trial.pack_labels, where=str(trial.path))
+    return measure_pack(pack, trial.measuring_trunk or trial.trunk, trial.pack_markers_m(), trial.pack_labels,
+                        where=str(trial.path))

@@ -30,8 +30,9 @@ from packmj.lab.kinematics import (
     walking_evidence,
 )
 from packmj.lab.labels import label_index
-from packmj.lab.markermap import C7_TO_IJ_M, THORAX_ROLES, MarkerMap, ResolvedMap, resolve
+from packmj.lab.markermap import AUTO, C7_TO_IJ_M, EVENT_CUTOFF_HZ, THORAX_ROLES, MarkerMap, ResolvedMap, resolve
 from packmj.lab.mocap import MarkerTrial, fill_gaps, gap_runs, usable_window
+from packmj.lab.smoothing import Smoothing, choose_smoothing
 from packmj.lab.trc import read_trc
 from packmj.model.pack import Pack
 from packmj.model.trunk import TrunkMotion
@@ -55,6 +56,10 @@ class Trial:
     lab_how: str
     first_frame: int
     warnings: tuple[str, ...] = field(default=())
+    smoothing: Smoothing | None = None     # the low-pass the markers got (packmj.lab.smoothing)
+    #: The trunk the measured pack is expressed in (Smoothing.pack_frame_filtered): with automatic smoothing the
+    #: markers' low-pass only, as the pack markers got. None: the same as ``trunk``.
+    measuring_trunk: TrunkMotion | None = None
 
     @property
     def name(self) -> str:
@@ -107,7 +112,8 @@ def _event_markers(raw: MarkerTrial, rm: ResolvedMap, mm: MarkerMap, t0: float, 
     if i.size < 2:
         return None
     rows = slice(int(i[0]), int(i[-1]) + 1)
-    tracks = {k: visible_track(raw, k, rows, mm)[0] for k in use}
+    cutoff = mm.cutoff_hz if mm.cutoff_hz != AUTO else EVENT_CUTOFF_HZ
+    tracks = {k: visible_track(raw, k, rows, cutoff, mm.max_gap_s)[0] for k in use}
     ok = np.all([np.isfinite(v).all(axis=1) for v in tracks.values()], axis=0)
     if not ok.any():
         return None
@@ -174,14 +180,26 @@ def _lab_axes(path: Path, t, raw, rm, mm: MarkerMap, lm_lab: dict, rows: slice, 
     return up, fwd, how
 
 
-def _trunk_motion(path: Path, t, win, rm, mm: MarkerMap, R: np.ndarray):
-    """(the trunk markers low-passed in the paper frame, by label; the trunk's motion: CoM and thorax axes)."""
+def _smoothing(path: Path, win, rm, mm: MarkerMap, R: np.ndarray, warnings) -> Smoothing:
+    """The trial's low-pass: the marker map's numbers, or chosen from the raw trunk landmarks (paper frame)."""
+    raw = {role: win.marker(lab) @ R.T for role, lab in rm.trunk.items()}
+    thorax = thorax_frame(rm.trunk_set, raw, where=str(path)) if mm.orientation_cutoff_hz == AUTO else None
+    return choose_smoothing(raw, thorax, win.rate_hz, mm.cutoff_hz, mm.orientation_cutoff_hz, where=str(path),
+                            warnings=warnings)
+
+
+def _trunk_motion(path: Path, t, win, rm, mm: MarkerMap, sm: Smoothing, R: np.ndarray):
+    """(the trunk markers low-passed in the paper frame, by label; the trunk's motion: CoM and thorax axes, with
+    the orientation's second low-pass, for the simulation; the trunk the measured pack is expressed in: the same
+    unless Smoothing.pack_frame_filtered says the frame without the second low-pass)."""
     where = str(path)
-    markers = {k: lowpass(win.marker(k) @ R.T, win.rate_hz, mm.cutoff_hz, where=where) for k in rm.trunk_labels}
+    markers = {k: lowpass(win.marker(k) @ R.T, win.rate_hz, sm.position_cutoff_hz, where=where)
+               for k in rm.trunk_labels}
     lm = {role: markers[lab] for role, lab in rm.trunk.items()}
-    R_trunk = thorax_frame(rm.trunk_set, lm, where=where)
-    if 0 < mm.orientation_cutoff_hz < mm.cutoff_hz:
-        R_trunk = lowpass_rotation(R_trunk, win.rate_hz, mm.orientation_cutoff_hz, where=where)
+    R_markers = thorax_frame(rm.trunk_set, lm, where=where)
+    R_trunk = R_markers
+    if sm.orientation_filtered:
+        R_trunk = lowpass_rotation(R_markers, win.rate_hz, sm.orientation_cutoff_hz, where=where)
     if "IJ" not in lm:  # davis: IJ estimated from C7 (packmj.lab.markermap)
         lm["IJ"] = lm["C7"] + R_trunk @ np.asarray(C7_TO_IJ_M)
     tilt = np.degrees(np.arccos(np.clip(np.mean(R_trunk[:, 1, 1]), -1, 1)))
@@ -191,9 +209,13 @@ def _trunk_motion(path: Path, t, win, rm, mm: MarkerMap, R: np.ndarray):
     # The CoM is IJ + R offset; on a rigid thorax it is equally the thorax landmarks' centroid + R (offset -
     # centroid in trunk axes), which averages the landmarks' noise instead of taking IJ's alone.
     cen = np.mean([lm[k] for k in THORAX_ROLES[rm.trunk_set]], axis=0)  # measured, on the thorax (not the sacrum)
-    cen_local = np.mean(np.einsum("nji,nj->ni", R_trunk, cen - lm["IJ"]), axis=0)
-    trunk = body_motion(t, cen, R_trunk, np.asarray(mm.com_offset_m) - cen_local, source=f"{path} trunk")
-    return markers, trunk
+
+    def motion(R_t):
+        cen_local = np.mean(np.einsum("nji,nj->ni", R_t, cen - lm["IJ"]), axis=0)
+        return body_motion(t, cen, R_t, np.asarray(mm.com_offset_m) - cen_local, source=f"{path} trunk")
+
+    trunk = motion(R_trunk)
+    return markers, trunk, (motion(R_markers) if sm.orientation_filtered and not sm.pack_frame_filtered else trunk)
 
 
 def load_trial(path: str | Path, mm: MarkerMap, *, pack: Pack | None = None, grf: str | Path | None = None,
@@ -268,10 +290,11 @@ def load_trial(path: str | Path, mm: MarkerMap, *, pack: Pack | None = None, grf
     if not walk.walking:
         raise PackmjError(f"{path}: {walk.refusal()}; lab axes found: {how}")
 
-    markers, trunk = _trunk_motion(path, t, win, rm, mm, R)
+    sm = _smoothing(path, win, rm, mm, R, warnings)
+    markers, trunk, measuring_trunk = _trunk_motion(path, t, win, rm, mm, sm, R)
     pack_labels: tuple[str, ...] = ()
     if pack_files:
-        pk = _pack_tracks(raw, pack, pack_files, rows, mm, R, warnings)
+        pk = _pack_tracks(raw, pack, pack_files, rows, sm.position_cutoff_hz, mm.max_gap_s, R, warnings)
         pack_labels = tuple(pk)
         markers.update(pk)
 
@@ -279,7 +302,8 @@ def load_trial(path: str | Path, mm: MarkerMap, *, pack: Pack | None = None, grf
     events, source = _find_events(raw, mm, rm, R, feet, warnings)
     return Trial(path=path, time_s=t, rate_hz=win.rate_hz, trunk=trunk, markers=markers, resolved=rm,
                  pack_labels=pack_labels, events=tuple(events), event_source=source, lab_up=up, lab_forward=fwd,
-                 lab_how=how, first_frame=win.first_frame, warnings=tuple(warnings))
+                 lab_how=how, first_frame=win.first_frame, warnings=tuple(warnings), smoothing=sm,
+                 measuring_trunk=measuring_trunk)
 
 
 #: Fraction of a plate record, lowest vertical force first, whose median is the plate's unloaded offset.
@@ -319,11 +343,12 @@ def _on_plate(events, plate, R, kw, warnings):
     return out
 
 
-def visible_track(raw: MarkerTrial, label: str, rows: slice, mm: MarkerMap, R: np.ndarray | None = None):
-    """One marker over ``rows`` (rotated by R if given), short gaps (<= [processing] max_gap_s) filled, each
-    visible stretch low-passed on its own, NaN where unseen; stretches too short to filter are dropped.
+def visible_track(raw: MarkerTrial, label: str, rows: slice, cutoff_hz: float, max_gap_s: float,
+                  R: np.ndarray | None = None):
+    """One marker over ``rows`` (rotated by R if given), short gaps (<= max_gap_s) filled, each visible stretch
+    low-passed at cutoff_hz on its own, NaN where unseen; stretches too short to filter are dropped.
     Returns (track (M,3), frames filled)."""
-    max_frames = int(round(mm.max_gap_s * raw.rate_hz))
+    max_frames = int(round(max_gap_s * raw.rate_hz))
     min_len = max(int(0.3 * raw.rate_hz), 16)
     x0 = raw.marker(label)[rows]
     x0 = x0 if R is None else x0 @ R.T
@@ -334,11 +359,12 @@ def visible_track(raw: MarkerTrial, label: str, rows: slice, mm: MarkerMap, R: n
     gs, ge = gap_runs(~ok)  # runs of visible frames
     for a, b in zip(gs, ge + 1):
         if b - a >= min_len:
-            y[a:b] = lowpass(x[a:b], raw.rate_hz, mm.cutoff_hz, where=str(raw.path)) if mm.cutoff_hz > 0 else x[a:b]
+            y[a:b] = lowpass(x[a:b], raw.rate_hz, cutoff_hz, where=str(raw.path)) if cutoff_hz > 0 else x[a:b]
     return y, int(ok.sum() - seen.sum())
 
 
-def _pack_tracks(raw: MarkerTrial, pack: Pack, labels: dict, rows: slice, mm: MarkerMap, R: np.ndarray, warnings):
+def _pack_tracks(raw: MarkerTrial, pack: Pack, labels: dict, rows: slice, cutoff_hz: float, max_gap_s: float,
+                 R: np.ndarray, warnings):
     """Filtered pack marker positions (paper frame) over the trunk's span, NaN where a marker is not seen, keyed
     by the pack file's labels (``labels``: pack label -> file label).
 
@@ -347,7 +373,7 @@ def _pack_tracks(raw: MarkerTrial, pack: Pack, labels: dict, rows: slice, mm: Ma
     short to filter are dropped."""
     out = {}
     for lab, file_lab in labels.items():
-        y, filled = visible_track(raw, file_lab, rows, mm, R)
+        y, filled = visible_track(raw, file_lab, rows, cutoff_hz, max_gap_s, R)
         if filled:
             warnings.append(f"pack marker {lab}: {filled} frame(s) of short gaps filled by cubic spline")
         if np.isfinite(y).all(axis=1).any():

@@ -33,7 +33,7 @@ from packmj.errors import PackmjError
 from packmj.files import json_safe, read_json_object, write_all_atomic
 from packmj.lab import cycles as cyc
 from packmj.lab.markermap import MarkerMap
-from packmj.lab.measured import MeasuredPack, measure_pack
+from packmj.lab.measured import MeasuredPack, measure_trial_pack
 from packmj.lab.trial import Trial, load_trial
 from packmj.model.frames import continuous_quat_wxyz, gravity_pack
 from packmj.model.pack import G_MPS2, Pack, parameter_table, static_state
@@ -163,9 +163,7 @@ def replay_trial(trial: Trial, pack: Pack, *, engine: str = "mujoco", cycle_side
     """Simulate one prepared trial, measure its pack (if it has pack markers) and cut both into cycles."""
     if sim_mode not in SIM_MODES:
         raise PackmjError(f"unknown simulation mode {sim_mode!r}; expected one of {', '.join(SIM_MODES)}")
-    where = str(trial.path)
-    meas = measure_pack(pack, trial.trunk, trial.pack_markers_m(), trial.pack_labels, where=where) \
-        if trial.has_pack_markers else None
+    meas = measure_trial_pack(trial, pack, needed_by="replay") if trial.has_pack_markers else None
     x0, how = initial_state(pack, trial, meas)
     sim = make_engine(pack, trial.trunk, engine).run(*x0)
     sim.info["initial_state"] = how
@@ -389,6 +387,7 @@ def trial_summary(r: TrialResult, mass_kg: float) -> dict:
         "sim_Fp_y_mean_N": float(sim.Fp_N[i, 1].mean()),
         "mg_cos_tilt_N": float(np.mean(R[i, 1, 1])) * G_MPS2 * mass_kg,
         "sim_u_range_mm": [float(sim.u_m[i].min() * 1e3), float(sim.u_m[i].max() * 1e3)],
+        "smoothing": tr.smoothing.to_json() if tr.smoothing is not None else None,
         "marker_map_notes": list(tr.resolved.notes),
         "warnings": list(tr.warnings),
     }
@@ -470,7 +469,7 @@ def summary_text(res: ReplayResult) -> str:
     sm = summary_dict(res)
     lines = [f"packmj replay: {len(res.trials)} trial(s), pack {res.pack.mass_kg:g} kg, engine {res.engine}, "
              f"{res.n_cycles} {res.cycle_side} gait cycle(s), {sm['mode']}, sim cycles {res.sim_mode}"]
-    for t in sm["trials"]:
+    for r, t in zip(res.trials, sm["trials"]):
         strides = t["strides"]
         st = ", ".join(f"{s['side'][0].upper()} {s['start_s']:.2f}-{s['end_s']:.2f} s" for s in strides[:4]) or "none"
         if len(strides) > 4:
@@ -484,6 +483,8 @@ def summary_text(res: ReplayResult) -> str:
                      f"{t['mean_trunk_tilt_deg']:.1f} deg)"
                      + (f"; measured u {t['meas_u_range_mm'][0]:.1f}..{t['meas_u_range_mm'][1]:.1f} mm, "
                         f"mean Fp_y {t['meas_Fp_y_mean_N']:.1f} N" if "meas_u_range_mm" in t else ""))
+        if r.trial.smoothing is not None:
+            lines.append(f"    {r.trial.smoothing.text()}")
     if sm["phases_text"]:
         lines.append(f"  {sm['phases_text']}")
     if res.metrics:
