@@ -3,8 +3,10 @@
 Global frame as the paper: x forward, y up, z right, gravity -y. The trunk frame has its origin at the trunk
 CoM; the quaternion (w, x, y, z) rotates trunk-frame vectors into the global frame (R_trunk_to_world).
 
-Position: cubic spline (C2). Orientation: scipy RotationSpline (continuous angular rate and acceleration).
-Angular velocity and acceleration are returned in *trunk axes*; linear velocity and acceleration of the
+Position: cubic spline (C2). Orientation: scipy RotationSpline (continuous angular rate and acceleration); in a
+non-periodic table's first and last END_WINDOW_S an end piece of its own (C2-joined to the spline, which holds
+everywhere else): the spline's end conditions invent angular acceleration there (docs/model.md#engines, "Trunk
+kinematics"). Angular velocity and acceleration are returned in *trunk axes*; linear velocity and acceleration of the
 trunk CoM in *world axes*. These are exactly the free-joint qvel / qacc conventions of MuJoCo.
 """
 
@@ -16,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy.interpolate import CubicSpline
+from numpy.polynomial import polynomial as npoly
+from scipy.interpolate import BPoly, CubicSpline
 from scipy.spatial.transform import Rotation, RotationSpline
 
 from packmj.errors import PackmjError
@@ -43,6 +46,26 @@ UNIFORM_DT_TOL = 1e-3
 MIN_SAMPLES = 4
 #: Samples of the neighbouring cycles wrapped around a periodic cycle so that its rotation spline closes.
 _PERIODIC_PAD = 32
+#: In a non-periodic table's first and last END_WINDOW_S, s, rounded down to whole sample intervals, the orientation
+#: is an end piece (``_EndPiece``): RotationSpline clamps its end rates to the first/last interval's mean rate, an
+#: O(h) rate error that becomes an O(1) angular acceleration error (half its range), shrinking by ~0.27 a sample
+#: inwards. The pieces join the spline at a sample time (the engines integrate sample interval by sample interval).
+#: The position's not-a-knot spline keeps its ends: its end acceleration is as accurate as inside (O(h^2)), and
+#: on measured trunks (250 Hz, low-pass filtered) it beats every one-sided fit.
+END_WINDOW_S = 0.010
+#: Fewest sample intervals in END_WINDOW_S for an end piece (>= 200 Hz). With one (100 Hz) the piece would have to
+#: bridge, within that interval, the spline's error at its join (a tenth of the angular acceleration's range): steep
+#: enough that MuJoCo's RK4 leaves the tabulated trunk by ~1e-8 rad (1e-12 elsewhere), and the samples 10-40 ms
+#: from the end would keep the spline's error all the same.
+END_MIN_INTERVALS = 2
+#: The one-sided estimate of the orientation's first and second derivatives at a table end: a least-squares
+#: polynomial of degree END_FIT_DEGREE through the END_FIT_SAMPLES samples nearest the end (their XYZ Euler angles
+#: relative to the spline's orientation at the join), differentiated at the end sample.
+END_FIT_SAMPLES = 6
+END_FIT_DEGREE = 4
+#: An end whose fit samples turn farther than this from the orientation at the join is left to the splines
+#: (``TrunkMotion.ends_fitted``): the end piece's Euler angles stay far from their singularity at 90 deg.
+END_MAX_TURN_RAD = np.pi / 4
 
 
 @dataclass(frozen=True)
@@ -80,6 +103,16 @@ class TrunkMotion:
         every derivative. A pose mismatch between first and last sample is removed: the position mismatch is
         mean progression (it adds a constant velocity, no acceleration); an orientation mismatch is spread
         linearly over the cycle (see ``closure_rotation_rad``).
+
+    In a non-periodic motion's first and last END_WINDOW_S (whole sample intervals) the orientation is an end
+    piece: its XYZ Euler angles relative to the spline's orientation at the join are a quintic Hermite curve that
+    starts at the end sample with the first and second derivatives of a one-sided polynomial fit (END_FIT_SAMPLES
+    samples, degree END_FIT_DEGREE) and joins the spline at the last sample time within END_WINDOW_S in
+    orientation, angular velocity and acceleration. From the joins inwards, and for the position everywhere, the
+    splines hold unchanged. ``ends_fitted`` (start, end) says which ends have a piece: an end is left to the
+    spline when END_WINDOW_S holds fewer than END_MIN_INTERVALS sample intervals (tables below 200 Hz), when the
+    table has fewer than END_FIT_SAMPLES samples or too few for two windows, or when the end turns by more than
+    END_MAX_TURN_RAD over its fit samples.
     """
 
     def __init__(self, time_s, pos_m, quat_wxyz, *, periodic: bool = False, source: str = "<trunk>"):
@@ -130,11 +163,17 @@ class TrunkMotion:
             idx = np.r_[np.arange(n - 1 - k, n - 1), np.arange(n - 1), np.arange(0, k + 1)]
             tt = np.r_[tg[n - 1 - k:n - 1] - T, tg[:n - 1], tg[:k + 1] + T]
             self._rspline = RotationSpline(tt, rc[idx])
+            self._ends = ()
         else:
             self.period_s = None
             self._v_lin = np.zeros(3)
             self._pspline = CubicSpline(tg, p)
             self._rspline = RotationSpline(tg, rot)
+            k = int(np.floor(END_WINDOW_S / self.dt_s + 1e-9))  # sample intervals in the window
+            fits = k >= END_MIN_INTERVALS and n >= max(END_FIT_SAMPLES, 2 * k + 1)
+            pieces = [_end_piece(tg, rot, self._rspline, side, k) if fits else None for side in (-1, 1)]
+            self._ends = tuple(e for e in pieces if e is not None)
+        self.ends_fitted = tuple(any(e.side == side for e in self._ends) for side in (-1, 1))
 
     @property
     def t_end_s(self) -> float:
@@ -154,7 +193,7 @@ class TrunkMotion:
         t = np.atleast_1d(np.asarray(tau_s, dtype=float))
         lin = np.outer(t, self._v_lin)
         rot = self._rspline(t)
-        return TrunkState(
+        st = TrunkState(
             t_s=self.t0_s + t,
             pos_m=self._pspline(t) + lin,
             quat_wxyz=rot.as_quat(scalar_first=True),
@@ -164,11 +203,87 @@ class TrunkMotion:
             omega_radps=self._rspline(t, 1),
             alpha_radps2=self._rspline(t, 2),
         )
+        for end in self._ends:
+            end.fill(t, st)
+        return st
 
     def table(self) -> pd.DataFrame:
         """The trunk pose table (the file format of read_trunk_table)."""
         cols = np.column_stack([self.time_s, self.pos_m, self.quat_wxyz])
         return pd.DataFrame(cols, columns=list(TRUNK_COLUMNS))
+
+
+def _euler_xyz_kinematics(e_rad, e_dot_radps, e_ddot_radps2) -> tuple[Rotation, np.ndarray, np.ndarray]:
+    """The rotations Rx(e0) Ry(e1) Rz(e2) (scipy's intrinsic "XYZ") of angles e_rad (N,3) with first and second time
+    derivatives e_dot_radps, e_ddot_radps2, and their angular velocity and acceleration in body axes, (N,3) each.
+
+    With a_k the axis of factor k, P_k the product of the factors right of it and W_k the angular velocity of P_k:
+    omega = sum_k P_k^T e_k' a_k, alpha = sum_k (P_k^T e_k'' a_k - W_k x P_k^T e_k' a_k).
+    """
+    axes = np.eye(3)
+    w = np.zeros_like(e_dot_radps)
+    al = np.zeros_like(e_dot_radps)
+    P = Rotation.identity(len(e_rad))
+    for k in (2, 1, 0):
+        back = P.inv()
+        wk = back.apply(e_dot_radps[:, k:k + 1] * axes[k])
+        al += back.apply(e_ddot_radps2[:, k:k + 1] * axes[k]) - np.cross(w, wk)
+        w += wk
+        P = Rotation.from_rotvec(e_rad[:, k:k + 1] * axes[k]) * P
+    return P, w, al
+
+
+@dataclass(frozen=True)
+class _EndPiece:
+    """The trunk orientation beyond the join ``join_s`` (tau, s) towards one table end (side -1: the start, +1: the
+    end): ``euler``, a quintic Hermite curve (C2 at the join with the spline), the XYZ Euler angles (rad) of
+    R_join^-1 R, R_join the spline's orientation at the join."""
+
+    side: int
+    join_s: float
+    euler: BPoly
+    R_join: Rotation
+
+    def fill(self, tau_s: np.ndarray, st: TrunkState) -> None:
+        """Overwrite the orientation rows of ``st`` (evaluated at tau_s from the splines) beyond the join."""
+        i = np.flatnonzero(self.side * (tau_s - self.join_s) > 0)
+        if not len(i):
+            return
+        x = tau_s[i]
+        E, st.omega_radps[i], st.alpha_radps2[i] = _euler_xyz_kinematics(self.euler(x), self.euler(x, 1),
+                                                                        self.euler(x, 2))
+        R = self.R_join * E
+        q = R.as_quat(scalar_first=True)
+        st.quat_wxyz[i] = q * np.where(np.sum(q * st.quat_wxyz[i], axis=1) < 0, -1.0, 1.0)[:, None]
+        st.R_trunk_to_world[i] = R.as_matrix()
+
+
+def _end_slopes(x: np.ndarray, y: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """First and second derivatives at x = 0 of the least-squares polynomial of degree END_FIT_DEGREE through
+    (x, y), x in sample intervals (0 at the end sample), y (K, 3)."""
+    c = npoly.polyfit(x, y, END_FIT_DEGREE)
+    return c[1] / dt_s, 2.0 * c[2] / dt_s ** 2
+
+
+def _end_piece(tg, rot, rspline, side: int, k: int) -> _EndPiece | None:
+    """The end piece of the table end ``side`` (-1 start, +1 end) over its last k sample intervals, or None where
+    the end turns too far for it."""
+    n, dt = len(tg), tg[1] - tg[0]
+    idx = np.arange(END_FIT_SAMPLES) if side < 0 else np.arange(n - END_FIT_SAMPLES, n)
+    end = 0 if side < 0 else n - 1
+    join = tg[end - side * k]
+    R_join = rspline(np.array([join]))
+    rel = R_join.inv() * rot[idx]
+    if np.max(rel.magnitude()) > END_MAX_TURN_RAD:
+        return None
+    e = rel.as_euler("XYZ")
+    x = (tg[idx] - tg[end]) / dt
+    w_join = rspline(join, 1)[None]
+    _, _, al_rates = _euler_xyz_kinematics(np.zeros((1, 3)), w_join, np.zeros((1, 3)))
+    at_join = np.array([np.zeros(3), w_join[0], rspline(join, 2) - al_rates[0]])
+    at_end = np.array([e[end - idx[0]], *_end_slopes(x, e, dt)])
+    xi, yi = ([tg[end], join], [at_end, at_join]) if side < 0 else ([join, tg[end]], [at_join, at_end])
+    return _EndPiece(side=side, join_s=float(join), euler=BPoly.from_derivatives(xi, yi), R_join=R_join)
 
 
 def _closure(tg: np.ndarray, y: np.ndarray) -> np.ndarray:
