@@ -13,9 +13,13 @@ from datafiles import gait_file, shared_file
 
 import packmj as pm
 from packmj.cli import main
+from packmj.engines.base import half_step_grid
 from packmj.engines.chain import Tissue
+from packmj.lab.cycles import EDGE_S
 from packmj.lab.markermap import load_marker_map
 from packmj.lab.trial import load_trial
+from packmj.model.effects import make_effect
+from packmj.model.frames import forcing_terms
 from packmj.model.pack import PARAM_NAMES, theta_of
 from packmj.workflows.identify import (
     gait_series,
@@ -24,8 +28,10 @@ from packmj.workflows.identify import (
     identify_rig_time_domain,
     simulate_gait,
 )
+from packmj.workflows.identify import gait as identify_gait_module
 from packmj.workflows.identify import harmonics as identify_harmonics
 from packmj.workflows.identify import rig as identify_rig
+from packmj.workflows.identify.fit import POOR_REL_SD
 from packmj.workflows.rig import RigData, RigSetup, read_rig_data, simulate_rig, write_rig_data
 from packmj.workflows.synth import (
     CoreTruth,
@@ -344,6 +350,150 @@ def test_in_vivo_fit_on_wrong_held_values_is_flagged(gait_set):
     assert abs(fit.theta[i] - TT[i]) < 3 * fit.sd[i]  # the widened SD covers the error
 
 
+#: The case of issue 15, item 5: truth = the default pack with a1 +30 %, a3 +50 %, b1 -25 %, c1 +40 %; the base
+#: is the default pack (right in a2, b2, b3, c2, c3).
+SHIFTED = TRUTH.with_suspension(a=(1.3 * TT[0], TT[1], 1.5 * TT[2]), b=(0.75 * TT[3], TT[4], TT[5]),
+                                c=(1.4 * TT[6], TT[7], TT[8]))
+ST = theta_of(SHIFTED.suspension)
+
+
+@pytest.fixture(scope="module")
+def shifted_set(tmp_path_factory):
+    """Three virtual-lab trials of SHIFTED, 12 cycles each (1.3, 1.6, 1.9 m/s), 0.5 mm noise; the base pack (the
+    default pack); the gait identification from it."""
+    tmp = tmp_path_factory.mktemp("shifted")
+    series = [_trial(tmp, seed, speed, sf, truth=CoreTruth(SHIFTED), n_cycles=12)[0]
+              for seed, speed, sf in ((11, 1.3, 1.85), (12, 1.6, 2.0), (13, 1.9, 2.15))]
+    return series, TRUTH, identify_gait(series, TRUTH)
+
+
+def test_in_vivo_fit_determines_what_the_data_show(shifted_set):
+    """The issue's case (three trials of 12 cycles, truth 25-50 % off the base in a1, a3, b1, c1): a1 and b1 are
+    determined within 3 SD and 15 % of the truth (measured +0.2 % and +1.5 %, both < 1 SD), and the final
+    residual variance is the noise model's (measured 1.03x; threshold 2x: no lack of fit). c1 is not determined
+    by these data and is held: freed, it comes out 1.02 +- 0.086 kg (truth 1.12 kg), an SD of 8 % (> 3.3 %),
+    because it trades with the stiffening a2, a3 (the tangent stiffness at the sag, which a 50 % wrong a3
+    moves); what the data see in it is reported (held_uncertainty), within 3 SD and 15 % of the truth."""
+    _, _, fit = shifted_set
+    rep = fit.report()["parameters"]
+    for n in ("a1", "b1"):
+        i = PARAM_NAMES.index(n)
+        assert rep[n]["determined"], (n, rep[n])
+        assert abs(fit.theta[i] - ST[i]) < min(3 * fit.sd[i], 0.15 * ST[i]), (n, fit.theta[i], fit.sd[i])
+    lof = fit.diagnosis["lack_of_fit"]
+    assert lof["assessed"] and not lof["lack_of_fit"] and lof["residual_variance_ratio"] <= 2.0, lof
+    assert fit.info["residual_variance"] == lof["residual_variance_ratio"]
+    assert not any(w.startswith("lack of fit") for w in fit.warnings)
+    c1 = fit.diagnosis["held_uncertainty"]["c1"]
+    assert fit.held[6] and c1["data_sd"] > POOR_REL_SD * abs(c1["data_estimate"]), c1
+    assert abs(c1["data_estimate"] - ST[6]) < min(3 * c1["data_sd"], 0.15 * ST[6]), c1
+
+
+def test_noise_model_is_the_cycle_to_cycle_variability(gait_set):
+    """The noise model does not depend on the parameters: its SDs at the truth and at a base 20-90 % off agree
+    within 20 %, while the RMS residual at the base is > 10x the noise SD (a noise model from the residuals
+    would call that noise). The residual variance against it: ~1 at the truth, > 2 at the base."""
+    train, _ = gait_set
+    gr = identify_gait_module._GaitResiduals(train)
+    out = {}
+    for name, th in (("truth", TT), ("base", theta_of(BASE.suspension))):
+        gr.set_noise(th)
+        out[name] = (np.array([[ch.sd for ch in pair] for pair in gr.channels]),
+                     gr.lack_of_fit(th, ["a", "b"], 0)["residual_variance_ratio"])
+    assert gr.source == "cycle-to-cycle variability of the residuals"
+    np.testing.assert_allclose(out["base"][0], out["truth"][0], rtol=0.2)
+    u_rms = [np.sqrt(np.mean((simulate_gait(theta_of(BASE.suspension)[None], gs)[0][0] - gs.u_meas)[gs.use] ** 2))
+             for gs in train]
+    assert min(u_rms) > 10 * out["base"][0][:, 0].max(), (u_rms, out["base"][0])
+    assert 0.8 < out["truth"][1] < 1.25 and out["base"][1] > 2.0, (out["truth"][1], out["base"][1])
+
+
+def test_u_and_F_py_harmonics_are_weighted_together(gait_set):
+    """u and F_py are measured from the same pack markers: cycle to cycle their stride harmonics 3-10 vary
+    together (correlation < -0.5), so each pair is whitened by its 2 x 2 covariance; whitened, they are
+    uncorrelated (|r| < 0.1)."""
+    train, _ = gait_set
+    gr = identify_gait_module._GaitResiduals(train)
+    gr.set_noise(TT)
+    (cu, cf), (a, b, c) = gr.channels[0], gr.white[0]
+    u, F = simulate_gait(TT[None], train[0])
+    du, dF = (h - h.mean(axis=0) for h in (cu.harmonics(u[0]), cf.harmonics(F[0])))
+    cols = range(5, 21)  # cosine and sine of harmonics 3 .. 10
+    assert max(np.corrcoef(du[:, j], dF[:, j])[0, 1] for j in cols) < -0.5
+    k = np.sqrt(cu.K)
+    wu, wf = du * a / k, (du * b + dF * c) / k
+    assert abs(np.corrcoef(wu[:, 1:].ravel(), wf[:, 1:].ravel())[0, 1]) < 0.1
+
+
+def test_mean_cycle_fit_removes_the_noisy_forcing_bias(shifted_set):
+    """The simulation is driven by the measured, noisy trunk: fitted sample by sample, the parameters that damp
+    the response to that noise are favoured (from the truth, c1 came out +51 %, 7 SD). Fitted on the mean
+    cycle, where that noise averages out over the cycles: c1 within 20 % and 3 SD (measured +9 %, 1.2 SD)."""
+    series, _, _ = shifted_set
+    gr = identify_gait_module._GaitResiduals(series)
+    gr.set_noise(ST)
+    free = np.isin(np.arange(9), [0, 3, 6])
+    cur = identify_gait_module._GaitFit(gr, None, None, ST.copy()).run(free, ST, None)
+    sd = np.sqrt(cur["cov"][6, 6])
+    assert abs(cur["theta"][6] - ST[6]) < min(0.2 * ST[6], 3 * sd), (cur["theta"][6], sd)
+
+
+def test_a_candidate_may_determine_what_was_not():
+    """Admission: the candidate is determined and every parameter that was determined stays so; one that was not
+    (biased by a wrong held value) may become determined, and one that stays undetermined does not block it."""
+    admissible = identify_gait_module._admissible
+    cur = {"diag": {"poorly_determined": ["c1"]}}
+    assert admissible({"diag": {"poorly_determined": []}}, cur, 2)  # a3 freed: c1 now determined
+    assert admissible({"diag": {"poorly_determined": ["c1"]}}, cur, 2)  # a3 determined, c1 still not
+    assert not admissible({"diag": {"poorly_determined": ["a3"]}}, cur, 2)  # a3 itself not determined
+    assert not admissible({"diag": {"poorly_determined": ["a1"]}}, cur, 2)  # a1 was determined
+
+
+def test_held_uncertainty_is_the_prior_updated_by_the_data(shifted_set):
+    """Each held value's uncertainty is its 50 % prior updated by the data (the fit with it freed): where the
+    data cannot see it (SD > 10x the prior, or the estimate on its bound) it is the prior; where they pin it down
+    (SD < the prior / 3) it is about |estimate - held value| (at least that x 0.9, at most its root sum of
+    squares with the SD)."""
+    _, _, fit = shifted_set
+    unc = fit.diagnosis["held_uncertainty"]
+    assert set(unc) == {n for i, n in enumerate(PARAM_NAMES) if fit.held[i]}
+    blind = pinned = 0
+    for n, q in unc.items():
+        prior = 0.5 * abs(q["value"])
+        if q["data_sd"] is None or q["data_sd"] > 10 * prior:
+            blind += 1
+            assert q["rms_error"] == pytest.approx(prior, rel=0.01), (n, q)
+        elif q["data_sd"] is not None and 0 < q["data_sd"] < prior / 3:
+            pinned += 1
+            off = abs(q["data_estimate"] - q["value"])
+            assert 0.9 * off <= q["rms_error"] <= np.hypot(off, q["data_sd"]), (n, q)
+    assert blind and pinned, unc
+
+
+def test_residual_window_leaves_out_the_records_end(gait_set):
+    """The last EDGE_S of a trial is not compared (F_py from the low-passed, twice differentiated markers is
+    5-15 N off there, 7x its noise), nor the first BURN_IN_S."""
+    gs = gait_set[0][0]
+    t = gs.time_s - gs.time_s[0]
+    assert not gs.use[t > t[-1] - EDGE_S].any() and gs.use[(t >= identify_gait_module.BURN_IN_S)
+                                                             & (t <= t[-1] - EDGE_S)].all()
+
+
+def test_forcing_is_from_the_trunk_the_pack_is_measured_in(tmp_path):
+    """With automatic smoothing the trunk's orientation gets a second low-pass for simulation, but the measured
+    pack is expressed in the frame of the markers' low-pass; the gait fit is forced by that same frame (a frame
+    that turns differently puts a periodic error into u and F_py that c1 absorbed: ~30 % in the virtual lab)."""
+    _, p = _trial(tmp_path, 6, 1.6, 2.0, n_cycles=3)
+    pack = pm.load_pack(p["pack"])
+    trial = load_trial(p["c3d"], load_marker_map(p["markers"]), pack=pack)
+    assert trial.measuring_trunk is not None and trial.measuring_trunk is not trial.trunk
+    gs = gait_series(trial, pack)
+    for trunk, same in ((trial.measuring_trunk, True), (trial.trunk, False)):
+        tau_half = half_step_grid(trunk, identify_gait_module.GAIT_DT_MAX_S)[2]
+        A0 = forcing_terms(pack, trunk.evaluate_since_start(tau_half))[0]
+        assert np.allclose(A0, gs.A0, rtol=0, atol=1e-9) == same
+
+
 def test_joint_fit_beats_either_alone_on_a_held_out_trial(gait_set):
     """Rig data of a modest test (4 runs, 2 % noise) and two gait trials; on a third, held-out trial the joint
     fit predicts the pack's slide closer to the truth model's prediction (same measured trunk: the parameter
@@ -421,7 +571,7 @@ def test_cli_identify_gait_and_bad_input(tmp_path, capsys):
     assert main(["report", str(tmp_path), "--out", str(tmp_path / "fit.html")]) == 0
     html = (tmp_path / "fit.html").read_text()
     assert "<h2>Identification: gait (in vivo)" in html and "Fit residual RMS per cycle (mean over " in html
-    assert "cycle-to-cycle variability of" not in html  # the fit's weights are its residuals, not the variability
+    assert "cycle-to-cycle variability of" not in html  # the report does not restate the fit's noise model
     capsys.readouterr()
     cases = [
         (["identify", "gait", str(gait_file("opensim_core_walking_c3d/walking2.c3d")), "--pack", str(p["pack"]),
@@ -437,6 +587,36 @@ def test_cli_identify_gait_and_bad_input(tmp_path, capsys):
         err = capsys.readouterr().err.strip()
         assert err.startswith("packmj: error:") and expect in err and "\n" not in err, (args, err)
         assert not (tmp_path / "x.toml").exists() and not (tmp_path / "r.csv").exists()
+
+
+def test_hidden_tissue_is_reported_as_lack_of_fit(tmp_path, capsys):
+    """The truth has soft tissue in series (10 kN/m, 300 N s/m, as in the seed scenario), which the suspension law
+    cannot express: the fit's residual variance is several times the noise model (measured 5-9x; threshold 2x),
+    and identify gait says so in the JSON (diagnosis.lack_of_fit, the first warning), the text report and its
+    summary line; the HTML report's verdict is red. (The same walking without tissue: 1.03x,
+    test_in_vivo_fit_determines_what_the_data_show.)"""
+    truth = replace(TRUTH, effects=(make_effect("tissue_compliance", {"k_N_per_m": 1e4, "c_Ns_per_m": 300.0}),))
+    trials = [_trial(tmp_path, seed, speed, sf, truth=CoreTruth(truth), n_cycles=8)[1]
+              for seed, speed, sf in ((8, 1.4, 1.9), (9, 1.7, 2.05))]
+    out = tmp_path / "fit" / "p.toml"
+    out.parent.mkdir()
+    capsys.readouterr()
+    assert main(["identify", "gait", *(str(p["c3d"]) for p in trials), "--pack", str(trials[0]["pack"]),
+                 "--markers", str(trials[0]["markers"]), "--out", str(out), "--quiet"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    rep = json.loads(out.with_suffix(".json").read_text())
+    lof = rep["diagnosis"]["lack_of_fit"]
+    assert lof["lack_of_fit"] and lof["residual_variance_ratio"] > lof["threshold"] == 2.0, lof
+    assert rep["info"]["residual_variance"] == lof["residual_variance_ratio"]
+    assert rep["warnings"][0].startswith("lack of fit: the gait residual variance is"), rep["warnings"]
+    assert set(lof["per_trial"]) == set(rep["info"]["trials"]) and lof["noise_model"] == rep["info"]["weights"][
+        "noise_model"] == "cycle-to-cycle variability of the residuals"
+    assert "LACK OF FIT" in out.with_suffix(".txt").read_text()
+    summary = [x for x in lines if x.startswith("packmj identify gait: 2 trials")]
+    assert len(summary) == 1 and summary[0].endswith("LACK OF FIT") and "x the noise model" in summary[0], lines
+    assert main(["report", str(out.parent)]) == 0
+    html = (out.parent / "report.html").read_text()
+    assert "verdict bad" in html and "But the law does not describe these data</b>: lack of fit" in html
 
 
 def test_a_law_absorbing_a_missing_preload_is_called_implausible(tmp_path, capsys):

@@ -19,6 +19,7 @@ from packmj.workflows.identify import (
     report_text,
     write_fit,
 )
+from packmj.workflows.identify.report import lack_of_fit_summary
 from packmj.workflows.replay import pair_grf
 from packmj.workflows.rig import RigSetup, default_runs, read_rig_data, simulate_rig, write_rig_data
 
@@ -122,6 +123,9 @@ def cmd_identify_gait(args) -> int:
     paths = write_fit(fit, args.out, inputs=list(args.trials) + [args.pack] + ([args.with_rig] if args.with_rig else [])
                       + ([args.markers] if args.markers else []))
     print(report_text(fit))
+    det = [n for n, p in fit.report()["parameters"].items() if p["determined"]]
+    print(f"packmj identify gait: {len(series)} trial{'s' if len(series) > 1 else ''}, determined "
+          f"{', '.join(det) or 'none'}; {lack_of_fit_summary(fit.diagnosis['lack_of_fit'])}")
     print(f"wrote {', '.join(str(p) for p in paths.values())}")
     return 0
 

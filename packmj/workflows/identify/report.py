@@ -39,6 +39,12 @@ def report_text(fit: FitResult, *, comparison: FitResult | None = None) -> str:
         lines.append(f"  tried freeing {s['parameter']}: likelihood ratio {s['likelihood_ratio']:.1f}, "
                      f"{'determined' if s['determined'] else 'not determined'}"
                      f"{', accepted' if s['accepted'] else ''}")
+    for n, q in fit.diagnosis.get("held_uncertainty", {}).items():
+        seen = (f"{q['data_estimate']:.6g} ± {q['data_sd']:.2g}" if q["data_sd"] is not None else
+                f"{q['data_estimate']:.6g} (at its bound)")
+        lines.append(f"  held {n} = {q['value']:.6g}: freed, the data give {seen}; uncertainty of the held value "
+                     f"{q['rms_error']:.2g}")
+    lines += _lack_of_fit_lines(fit.diagnosis.get("lack_of_fit"))
     for r in fit.residuals[:30]:
         lines.append("  residual " + ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
                                                 for k, v in r.items() if v is not None))
@@ -47,6 +53,39 @@ def report_text(fit: FitResult, *, comparison: FitResult | None = None) -> str:
     for w in fit.warnings:
         lines.append(f"  warning: {w}")
     return "\n".join(lines)
+
+
+def lack_of_fit_summary(lof: dict) -> str:
+    """One line on a gait fit's lack of fit: the residual variance against the noise model and the verdict.
+
+    Parameters
+    ----------
+    lof : dict
+        A gait fit's ``diagnosis["lack_of_fit"]`` (packmj.workflows.identify.gait).
+
+    Returns
+    -------
+    str
+        E.g. "residual variance 1.03x the noise model (...; lack of fit above 2x): the law fits".
+
+    Raises
+    ------
+    KeyError
+        ``lof`` lacks one of the keys a gait fit writes.
+    """
+    if not lof["assessed"]:
+        return (f"residual variance {lof['residual_variance_ratio']:.3g}x the noise model ({lof['noise_model']}): "
+                "lack of fit not assessed")
+    return (f"residual variance {lof['residual_variance_ratio']:.3g}x the noise model ({lof['noise_model']}; lack of "
+            f"fit above {lof['threshold']:g}x): {'LACK OF FIT' if lof['lack_of_fit'] else 'the law fits'}")
+
+
+def _lack_of_fit_lines(lof: dict | None) -> list[str]:
+    if not lof:
+        return []
+    per = "; ".join(f"{t} u {r['u']:.3g}, F_py {r['F_py']:.3g}" for t, r in lof["per_trial"].items())
+    return [f"  {lack_of_fit_summary(lof)}", f"  residual variance / noise variance per trial: {per}; fit chi-square "
+            f"per degree of freedom {lof['chi2_per_dof']:.3g}"]
 
 
 def write_fit(fit: FitResult, out_toml, *, comparison: FitResult | None = None, inputs=()) -> dict:
