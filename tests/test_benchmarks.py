@@ -16,6 +16,7 @@ EXPECT = {
     "bench_identify.py": ("harmonic balance, noise-free", "/target = ", "joint rig + gait fit"),
     "bench_discover.py": ("answer tissue_compliance", "ratio "),
     "bench_huge_input.py": ("CSV trunk table, 3,000,000 rows", "time/target = ", "RSS/target = "),
+    "bench_uncertainty.py": ("virtual-lab C3D", "ratio with / without = ", "ratio/target = "),
 }
 
 

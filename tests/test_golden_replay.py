@@ -32,6 +32,14 @@ CUTOFF_HZ, ORIENTATION_CUTOFF_HZ = 15.0, 8.0
 #: Each trial's first and last EDGE_S are left out of the comparison (the end treatment may change them).
 EDGE_S = 0.010
 REL_TOL = 1e-9
+#: The one departure, measured: the real trials are 250 Hz, so their first and last 10 ms get item 6's end
+#: treatment (TrunkMotion's orientation end pieces; a 100 Hz table keeps the spline's ends). The simulation from
+#: rest carries that better start on (its sim_ columns: up to 1.4e-3 of range just after 10 ms, ~1e-4 mid-trial,
+#: ~2e-6 at the end), and so does the steady cycles' run, which starts on a new table 0.1 s before the first
+#: cycle (cycle means up to 7.6e-4). Those columns are held to END_TREATMENT_TOL instead; every other column of
+#: the real trials (trunk_, and the measured ones had there been pack markers) and all of the 100 Hz lab trial
+#: stay at REL_TOL.
+END_TREATMENT_TOL = 2e-3
 #: Every STRIDE-th row of the time series is stored (the file stays small; the rows are exact ones).
 STRIDE = 4
 
@@ -70,7 +78,8 @@ def current(tmp_path_factory):
 def test_numeric_cutoffs_reproduce_the_golden_outputs(current, run, table):
     gold = pd.read_csv(GOLDEN / f"{run}_{table}.csv")
     now = current[run][table]
-    assert list(now.columns) == list(gold.columns) and len(now) == len(gold)
+    # new columns may follow (a compatible extension: the bootstrap's _unc bands); the golden ones are unchanged
+    assert list(now.columns)[:len(gold.columns)] == list(gold.columns) and len(now) == len(gold)
     if "trial" in gold:
         assert (now["trial"].astype(str) == gold["trial"].astype(str)).all()
     bad = []
@@ -81,7 +90,8 @@ def test_numeric_cutoffs_reproduce_the_golden_outputs(current, run, table):
         assert np.array_equal(np.isnan(g), np.isnan(n)), c
         scale = max(float(np.nanmax(g) - np.nanmin(g)) if np.isfinite(g).any() else 0.0, 1e-300)
         err = float(np.nanmax(np.abs(n - g))) / scale if np.isfinite(g).any() else 0.0
-        if err > REL_TOL:
+        tol = END_TREATMENT_TOL if run == "real" and c.startswith("sim_") and not c.startswith("sim_Mp_") else REL_TOL
+        if err > tol:
             bad.append(f"{c}: {err:.2e} of its range")
     assert not bad, "\n".join(bad)
 

@@ -133,6 +133,28 @@ def test_rigid_fit_recovers_pose_and_tolerates_missing_markers():
         fit_rigid(local, world)
 
 
+def test_rigid_fit_equals_scipy_align_vectors_frame_by_frame():
+    """The batched Kabsch fit against scipy's Rotation.align_vectors per frame, with noise and a fifth of the
+    markers missing (at least 3 left): rotation and origin to 1e-12."""
+    rng = np.random.default_rng(0)
+    local = rng.normal(size=(8, 3)) * 0.1
+    R = Rotation.random(300, random_state=1).as_matrix()
+    p = rng.normal(size=(300, 3))
+    world = p[:, None, :] + np.einsum("nij,kj->nki", R, local) + 1e-3 * rng.normal(size=(300, 8, 3))
+    hide = rng.random((300, 8)) < 0.2
+    hide[:, :3] = False
+    world[hide] = np.nan
+    Rf, pf, rms = fit_rigid(local, world)
+    for i in range(300):
+        ok = ~hide[i]
+        a, b = world[i, ok], local[ok]
+        rot, _ = Rotation.align_vectors(a - a.mean(axis=0), b - b.mean(axis=0))
+        np.testing.assert_allclose(Rf[i], rot.as_matrix(), atol=1e-12)
+        np.testing.assert_allclose(pf[i], a.mean(axis=0) - rot.as_matrix() @ b.mean(axis=0), atol=1e-12)
+        fitted = pf[i] + b @ Rf[i].T
+        assert rms[i] == pytest.approx(np.sqrt(np.mean(np.sum((a - fitted) ** 2, axis=1))), rel=1e-10)
+
+
 def _pose_motion(rate=500.0, T=2.0):
     """Pack pose with analytic kinematics: CoM p(t) = A sin(w t) (per axis), rotation about a fixed axis n with
     angle th(t) = th0 sin(w t)."""

@@ -71,7 +71,7 @@ def test_report_is_self_contained_with_its_figures(folders, capsys):
     text = report_of(folders["bad"], capsys)
     assert not re.findall(r"(?:src|href)\s*=\s*['\"](?!data:)", text)      # nothing loaded from elsewhere
     imgs = images(text)
-    assert len(imgs) == 3                                                    # displacement, forces, moments
+    assert len(imgs) == 4                      # displacement, forces, moments; the smoothing's residual analysis
     for png in imgs:
         a = mpimg.imread(io.BytesIO(png), format="png")
         assert a.shape[0] > 400 and a.shape[1] > 400
@@ -104,7 +104,7 @@ def test_report_tables_carry_metrics_parameters_and_warnings(folders, capsys):
         assert re.search(rf"<td class='l'>{re.escape(name)}</td><td>[^<]+</td><td class='l'>{re.escape(unit)}</td>",
                          text), name
     sim = report_of(folders["sim"], capsys)
-    assert len(images(sim)) == 3                                             # one cycle: curves without SD
+    assert len(images(sim)) == 4                                             # one cycle: curves without SD
     ws = json.loads((folders["sim"] / "summary.json").read_text())["warnings"]
     assert len(ws) > 5 and all(w.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;").replace("'", "&#x27;")
                       .replace('"', "&quot;") in sim for w in ws)
@@ -124,7 +124,7 @@ def test_report_renders_in_headless_chromium(folders, capsys, tmp_path):
     page, png = chromium.render(url, script, width=1200, height=2600)
     (tmp_path / "report.png").write_bytes(png)
     assert page["title"].startswith("packmj report")
-    assert len(page["images"]) == 3 and all(c and w > 400 and h > 400 for c, w, h in page["images"])
+    assert len(page["images"]) == 4 and all(c and w > 400 and h > 400 for c, w, h in page["images"])
     assert page["verdicts"] and page["verdicts"][0].startswith("The model does not agree")
     assert page["rows"] > 20 and page["fetched"] == []
     import io

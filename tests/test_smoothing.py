@@ -164,7 +164,8 @@ def test_the_cutoff_options_and_the_summary(lab_dir, tmp_path, capsys):
     assert len(ra["grid_hz"]) == len(ra["residual_rms"][0]) and ra["axes"] == ["x", "y", "z"]
     assert main([*args, "--out", str(tmp_path / "n"), "--cutoff", "6", "--orientation-cutoff", "0"]) == 0
     sm = json.loads((tmp_path / "n" / "summary.json").read_text())["trials"][0]["smoothing"]
-    assert sm["position_cutoff_hz"] == 6.0 and sm["orientation_cutoff_hz"] is None and sm["marker_noise_m"] is None
+    assert sm["position_cutoff_hz"] == 6.0 and sm["orientation_cutoff_hz"] is None
+    assert abs(sm["marker_noise_m"] / 0.5e-3 - 1) < 0.1  # estimated with numbers too (for the noise bands)
     capsys.readouterr()
     assert main([*args, "--out", str(tmp_path / "x"), "--cutoff", "fast"]) == 2
     assert capsys.readouterr().err.strip() == 'packmj: error: --cutoff fast: expected "auto" or a number of Hz'

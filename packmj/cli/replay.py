@@ -29,6 +29,7 @@ from packmj.outputs.recording import recording_outputs
 from packmj.progress import Progress
 from packmj.workflows.inspection import inspect_trial, inspection_text, marker_map_toml
 from packmj.workflows.replay import SIM_MODES, replay, replay_outputs, summary_text
+from packmj.workflows.uncertainty import MAX_REPLICATES, N_REPLICATES
 
 #: Outputs an earlier replay may have left in the folder that this one need not write (named in a note).
 _OPTIONAL_OUTPUTS = ("report.html", "fig_*.png", "fig_*.svg", "*_pack_loads.mot", "*_pack_loads.xml", "*.rrd")
@@ -36,12 +37,15 @@ _OPTIONAL_OUTPUTS = ("report.html", "fig_*.png", "fig_*.svg", "*_pack_loads.mot"
 
 def cmd_replay(args) -> int:
     out = output_dir(args.out)
+    if not 0 <= args.bootstrap <= MAX_REPLICATES:
+        raise PackmjError(f"--bootstrap {args.bootstrap}: expected 0 (no bands) to {MAX_REPLICATES} replicates")
     pack, mm = replay_inputs(args)
     rrd = rrd_path(args.rrd, out) if args.rrd else None
 
     prog = Progress(len(args.trials), "replay", quiet=args.quiet)
     try:
-        res = replay(args.trials, pack, mm, grf=args.grf, engine=args.engine, sim_mode=args.sim, progress=prog)
+        res = replay(args.trials, pack, mm, grf=args.grf, engine=args.engine, sim_mode=args.sim,
+                     bootstrap=args.bootstrap, progress=prog)
         prog.status("writing the outputs")
         return _write_replay_outputs(args, res, out, rrd, prog)
     finally:
@@ -108,6 +112,8 @@ def _register_replay(subparsers) -> None:
                    "from the whole-trial simulation")
     r.add_argument("--cutoff", metavar="HZ", help="markers' low-pass cut-off, Hz, or auto (default: the map's, "
                    "else auto: chosen per trial by residual analysis)")
+    r.add_argument("--bootstrap", type=int, default=N_REPLICATES, metavar="N", help="replicates of the marker-noise "
+                   f"bootstrap behind the _unc bands of cycles.csv (default {N_REPLICATES}; 0: none)")
     r.add_argument("--orientation-cutoff", metavar="HZ", help="trunk orientation's second low-pass, Hz (0: none), "
                    "or auto (default: the map's, else auto)")
     r.add_argument("--opensim", action="store_true", help="also write DIR/<trial>_pack_loads.mot + .xml: the pack's "

@@ -5,7 +5,8 @@ a control callback so that its qacc equals the prescribed acceleration at every 
 applies the cubic suspension (eq. 7) on the slide joint, solving the implicit c2, c3 terms exactly. The
 callback is compiled C (``_native/drive.c``) where a C compiler is available, else the Python twin below.
 The trunk state is integrated by MuJoCo like any other (no resets); at the end of every step it is compared
-with the reference (``info["trunk_tracking_error_m"]``, ``..._rad``; measured ~1e-14 m, ~1e-12 rad over 5 s).
+with the reference (``info["trunk_tracking_error_m"]``, ``..._rad``; measured ~1e-14 m, ~1e-12 rad over 5 s; in the
+orientation end pieces of a 200-300 Hz table, docs/model.md "Table ends", up to ~5e-9 rad).
 """
 
 from __future__ import annotations

@@ -155,12 +155,16 @@ def simulate(pack: Pack, trunk: TrunkMotion, *, engine: str = "mujoco", steady: 
 def cycle_steady_state(pack: Pack, trunk: TrunkMotion, start_s: float, end_s: float, *, rate_hz: float,
                        engine: str = "mujoco"):
     """Periodic steady state of one measured cycle [start_s, end_s] of ``trunk``, closed into a periodic motion
-    (``TrunkMotion(periodic=True)``) on max(50, duration x rate_hz) intervals: (sample times, SteadyState)."""
+    (:func:`cycle_motion`): (sample times, SteadyState)."""
+    t, tm = cycle_motion(trunk, start_s, end_s, rate_hz=rate_hz)
+    return t, steady_state(pack, tm, engine=engine, method="shooting")
 
 
+def cycle_motion(trunk: TrunkMotion, start_s: float, end_s: float, *, rate_hz: float) -> tuple[np.ndarray, TrunkMotion]:
+    """One measured cycle [start_s, end_s] of ``trunk`` closed into a periodic motion (``TrunkMotion(periodic=True)``)
+    on max(50, duration x rate_hz) intervals: (sample times, the motion)."""
     n = max(int(round((end_s - start_s) * rate_hz)), 50) + 1
     t = np.linspace(start_s, end_s, n)
     s = trunk.evaluate(t)
-    tm = TrunkMotion(t, s.pos_m, continuous_quat_wxyz(s.R_trunk_to_world), periodic=True,
-                     source=f"{trunk.source} cycle {start_s:.3f}-{end_s:.3f} s")
-    return t, steady_state(pack, tm, engine=engine, method="shooting")
+    return t, TrunkMotion(t, s.pos_m, continuous_quat_wxyz(s.R_trunk_to_world), periodic=True,
+                          source=f"{trunk.source} cycle {start_s:.3f}-{end_s:.3f} s")

@@ -10,7 +10,7 @@ and opposite heel strike → ipsilateral toe off.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.interpolate import CubicSpline
@@ -338,7 +338,8 @@ def ensemble(curves) -> tuple[np.ndarray, np.ndarray]:
 class CycleCurves:
     """Ensembles over the gait cycle, as figures and reports draw them: channel -> (101,) mean and SD, simulated
     and measured (empty when simulate-only); trunk_dy (mean, SD) of the trunk CoM height, m; the phase summary;
-    the condition caption; the number of cycles and the cycle side."""
+    the condition caption; the number of cycles and the cycle side; the mean curves' 1-SD marker-noise bands
+    (packmj.workflows.uncertainty; empty without the bootstrap)."""
 
     mean_sim: dict
     sd_sim: dict
@@ -349,3 +350,5 @@ class CycleCurves:
     caption: str
     n_cycles: int
     cycle_side: str = "left"
+    unc_sim: dict = field(default_factory=dict)
+    unc_meas: dict = field(default_factory=dict)

@@ -17,7 +17,6 @@ trunk CoM, as eq. (10): F_pack = -R_tᵀ R_p F_pm, M_pack = r × F_pack - R_tᵀ
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -35,38 +34,41 @@ FIT_RMS_LIMIT_M = 0.01
 
 
 def fit_rigid(local_m: np.ndarray, world_m: np.ndarray, *, where: str = "") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Least-squares rigid pose of a marker cluster, frame by frame.
+    """Least-squares rigid pose of a marker cluster, frame by frame (Kabsch: the SVD of each frame's
+    cross-covariance, all frames at once; the rotation scipy's Rotation.align_vectors gives, tested).
 
     local_m (K,3) body-frame coordinates; world_m (N,K,3) measured positions (NaN = missing; each frame needs
     >= 3 present). Returns R_body_to_world (N,3,3), origin_m (N,3) (where the body origin is), rms_m (N,)
     (RMS distance between fitted and measured markers).
     """
-    n = world_m.shape[0]
-    R = np.empty((n, 3, 3))
-    origin = np.empty((n, 3))
-    rms = np.empty(n)
     ok_all = np.isfinite(world_m).all(axis=2)
+    few = ok_all.sum(axis=1) < 3
+    if few.any():
+        i = int(np.argmax(few))
+        raise PackmjError(f"{where}: frame {i}: only {int(ok_all[i].sum())} pack markers present; the rigid fit "
+                          "needs 3")
+    # Kabsch for every frame at once (the markers present weighted 1, the others 0): centroids, the
+    # cross-covariance H = sum (b - cb)(a - ca)^T, its SVD, the proper rotation closest to it
+    w = ok_all.astype(float)
+    cnt = w.sum(axis=1)[:, None]
+    a = np.where(ok_all[..., None], world_m, 0.0)
+    ca = a.sum(axis=1) / cnt
+    cb = w @ local_m / cnt
+    da = np.where(ok_all[..., None], a - ca[:, None, :], 0.0)
+    db = np.where(ok_all[..., None], local_m[None] - cb[:, None, :], 0.0)
+    U, S, Vt = np.linalg.svd(np.einsum("nki,nkj->nij", db, da))
+    d = np.sign(np.linalg.det(np.einsum("nji,nkj->nik", Vt, U)))
+    R = np.einsum("nji,nj,nkj->nik", Vt, np.stack([np.ones_like(d), np.ones_like(d), d], axis=1), U)
     # a rigid pose needs the markers spread in a plane: the second singular value of each frame's centred markers
-    cnt = np.maximum(ok_all.sum(axis=1), 1)[:, None]
-    cen = np.where(ok_all[..., None], world_m, 0.0).sum(axis=1) / cnt
-    spread = np.linalg.svd(np.where(ok_all[..., None], world_m - cen[:, None, :], 0.0), compute_uv=False)[:, 1]
+    spread = np.linalg.svd(da, compute_uv=False)[:, 1]
     min_spread = 1e-3 * np.linalg.svd(local_m - local_m.mean(axis=0), compute_uv=False)[1]
-    with warnings.catch_warnings(record=True) as said:  # scipy: "not uniquely or poorly defined"
-        warnings.simplefilter("always")
-        for i in range(n):
-            ok = ok_all[i]
-            if ok.sum() < 3:
-                raise PackmjError(f"{where}: frame {i}: only {int(ok.sum())} pack markers present; the rigid fit "
-                                  "needs 3")
-            a, b = world_m[i, ok], local_m[ok]
-            ca, cb = a.mean(axis=0), b.mean(axis=0)
-            rot, _ = Rotation.align_vectors(a - ca, b - cb)
-            if said or spread[i] < min_spread:
-                raise PackmjError(f"{where}: frame {i}: the pack markers present are (nearly) coincident or "
-                                  "collinear; the pack's pose cannot be fitted: check the pack marker data")
-            R[i] = rot.as_matrix()
-            origin[i] = ca - R[i] @ cb
-            rms[i] = np.sqrt(np.mean(np.sum((a - (origin[i] + b @ R[i].T)) ** 2, axis=1)))
+    bad = (spread < min_spread) | (S[:, 1] <= 1e-12 * np.maximum(S[:, 0], 1e-300))
+    if bad.any():
+        raise PackmjError(f"{where}: frame {int(np.argmax(bad))}: the pack markers present are (nearly) coincident "
+                          "or collinear; the pack's pose cannot be fitted: check the pack marker data")
+    origin = ca - np.einsum("nij,nj->ni", R, cb)
+    fitted = origin[:, None, :] + np.einsum("nij,kj->nki", R, local_m)
+    rms = np.sqrt(np.sum(np.where(ok_all, np.sum((world_m - fitted) ** 2, axis=2), 0.0), axis=1) / cnt[:, 0])
     return R, origin, rms
 
 

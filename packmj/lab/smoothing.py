@@ -197,11 +197,11 @@ def choose_smoothing(landmarks_m: dict, thorax_R: np.ndarray | None, rate_hz: fl
     -------
     Smoothing
     """
-    analyses, noise_m, noise_rad = {}, None, None
-    if cutoff_hz == AUTO or orientation_cutoff_hz == AUTO:
-        ra = residual_analysis(np.concatenate(list(landmarks_m.values()), axis=1), rate_hz, where=where)
-        noise_m = float(np.median(ra.noise_rms))
-        analyses["position"] = (_per_axis(ra, 3), ("x", "y", "z"))
+    analyses, noise_rad = {}, None
+    # the marker noise always (the uncertainty bands need it), the cut-offs where "auto"
+    ra = residual_analysis(np.concatenate(list(landmarks_m.values()), axis=1), rate_hz, where=where)
+    noise_m = float(np.median(ra.noise_rms))
+    analyses["position"] = (_per_axis(ra, 3), ("x", "y", "z"))
     if cutoff_hz == AUTO:
         cutoff_hz = _chosen(analyses["position"][0], "position", where, warnings)
         position_how = "auto: residual analysis (Winter), the highest of the paper axes' cut-offs"

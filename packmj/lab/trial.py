@@ -60,6 +60,7 @@ class Trial:
     #: The trunk the measured pack is expressed in (Smoothing.pack_frame_filtered): with automatic smoothing the
     #: markers' low-pass only, as the pack markers got. None: the same as ``trunk``.
     measuring_trunk: TrunkMotion | None = None
+    com_offset_m: tuple[float, float, float] | None = None   # the trunk CoM offset used ([thorax] com_offset_m)
 
     @property
     def name(self) -> str:
@@ -188,18 +189,17 @@ def _smoothing(path: Path, win, rm, mm: MarkerMap, R: np.ndarray, warnings) -> S
                             warnings=warnings)
 
 
-def _trunk_motion(path: Path, t, win, rm, mm: MarkerMap, sm: Smoothing, R: np.ndarray):
+def _trunk_motion(path: Path, t, rate_hz: float, raw_paper: dict, rm, com_offset_m, sm: Smoothing):
     """(the trunk markers low-passed in the paper frame, by label; the trunk's motion: CoM and thorax axes, with
     the orientation's second low-pass, for the simulation; the trunk the measured pack is expressed in: the same
     unless Smoothing.pack_frame_filtered says the frame without the second low-pass)."""
     where = str(path)
-    markers = {k: lowpass(win.marker(k) @ R.T, win.rate_hz, sm.position_cutoff_hz, where=where)
-               for k in rm.trunk_labels}
+    markers = {k: lowpass(raw_paper[k], rate_hz, sm.position_cutoff_hz, where=where) for k in rm.trunk_labels}
     lm = {role: markers[lab] for role, lab in rm.trunk.items()}
     R_markers = thorax_frame(rm.trunk_set, lm, where=where)
     R_trunk = R_markers
     if sm.orientation_filtered:
-        R_trunk = lowpass_rotation(R_markers, win.rate_hz, sm.orientation_cutoff_hz, where=where)
+        R_trunk = lowpass_rotation(R_markers, rate_hz, sm.orientation_cutoff_hz, where=where)
     if "IJ" not in lm:  # davis: IJ estimated from C7 (packmj.lab.markermap)
         lm["IJ"] = lm["C7"] + R_trunk @ np.asarray(C7_TO_IJ_M)
     tilt = np.degrees(np.arccos(np.clip(np.mean(R_trunk[:, 1, 1]), -1, 1)))
@@ -212,7 +212,7 @@ def _trunk_motion(path: Path, t, win, rm, mm: MarkerMap, sm: Smoothing, R: np.nd
 
     def motion(R_t):
         cen_local = np.mean(np.einsum("nji,nj->ni", R_t, cen - lm["IJ"]), axis=0)
-        return body_motion(t, cen, R_t, np.asarray(mm.com_offset_m) - cen_local, source=f"{path} trunk")
+        return body_motion(t, cen, R_t, np.asarray(com_offset_m) - cen_local, source=f"{path} trunk")
 
     trunk = motion(R_trunk)
     return markers, trunk, (motion(R_markers) if sm.orientation_filtered and not sm.pack_frame_filtered else trunk)
@@ -291,7 +291,8 @@ def load_trial(path: str | Path, mm: MarkerMap, *, pack: Pack | None = None, grf
         raise PackmjError(f"{path}: {walk.refusal()}; lab axes found: {how}")
 
     sm = _smoothing(path, win, rm, mm, R, warnings)
-    markers, trunk, measuring_trunk = _trunk_motion(path, t, win, rm, mm, sm, R)
+    markers, trunk, measuring_trunk = _trunk_motion(path, t, win.rate_hz, {k: win.marker(k) @ R.T for k in
+                                                                            rm.trunk_labels}, rm, mm.com_offset_m, sm)
     pack_labels: tuple[str, ...] = ()
     if pack_files:
         pk = _pack_tracks(raw, pack, pack_files, rows, sm.position_cutoff_hz, mm.max_gap_s, R, warnings)
@@ -303,7 +304,7 @@ def load_trial(path: str | Path, mm: MarkerMap, *, pack: Pack | None = None, grf
     return Trial(path=path, time_s=t, rate_hz=win.rate_hz, trunk=trunk, markers=markers, resolved=rm,
                  pack_labels=pack_labels, events=tuple(events), event_source=source, lab_up=up, lab_forward=fwd,
                  lab_how=how, first_frame=win.first_frame, warnings=tuple(warnings), smoothing=sm,
-                 measuring_trunk=measuring_trunk)
+                 measuring_trunk=measuring_trunk, com_offset_m=tuple(mm.com_offset_m))
 
 
 #: Fraction of a plate record, lowest vertical force first, whose median is the plate's unloaded offset.
@@ -355,12 +356,41 @@ def visible_track(raw: MarkerTrial, label: str, rows: slice, cutoff_hz: float, m
     seen = np.isfinite(x0).all(axis=1)
     x = fill_gaps(raw.time_s[rows], x0, seen, max_frames)
     ok = np.isfinite(x).all(axis=1)
+    return lowpass_stretches(x, raw.rate_hz, cutoff_hz, min_len, where=str(raw.path)), int(ok.sum() - seen.sum())
+
+
+def lowpass_stretches(x: np.ndarray, rate_hz: float, cutoff_hz: float, min_len: int, *, where: str = "") -> np.ndarray:
+    """Each stretch of finite rows of x (M, 3) low-passed on its own; stretches shorter than min_len, and the
+    rows between stretches, NaN."""
+    ok = np.isfinite(x).all(axis=1)
     y = np.full_like(x, np.nan)
     gs, ge = gap_runs(~ok)  # runs of visible frames
     for a, b in zip(gs, ge + 1):
         if b - a >= min_len:
-            y[a:b] = lowpass(x[a:b], raw.rate_hz, cutoff_hz, where=str(raw.path)) if cutoff_hz > 0 else x[a:b]
-    return y, int(ok.sum() - seen.sum())
+            y[a:b] = lowpass(x[a:b], rate_hz, cutoff_hz, where=where) if cutoff_hz > 0 else x[a:b]
+    return y
+
+
+def with_markers(trial: Trial, markers_m: dict) -> Trial:
+    """The trial processed again from other marker tracks on its time axis (paper frame, m, NaN where unseen):
+    the same landmark set, CoM offset and smoothing rule: its numeric cut-offs, or automatic ones chosen anew from
+    these tracks (a bootstrap replicate, packmj.workflows.uncertainty: a new recording of the same walk would get
+    its own). The trunk landmarks must be seen throughout, as in the trial."""
+    sm, rm = trial.smoothing, trial.resolved
+    raw = {k: markers_m[k] for k in rm.trunk_labels}
+    auto = (AUTO if sm.position_how.startswith(AUTO) else sm.position_cutoff_hz,
+            AUTO if sm.orientation_how.startswith(AUTO) else sm.orientation_cutoff_hz)
+    if AUTO in auto:
+        roles = {role: raw[lab] for role, lab in rm.trunk.items()}
+        thorax = thorax_frame(rm.trunk_set, roles, where=str(trial.path)) if auto[1] == AUTO else None
+        sm = choose_smoothing(roles, thorax, trial.rate_hz, *auto, where=str(trial.path), warnings=[])
+    min_len = max(int(0.3 * trial.rate_hz), 16)
+    markers, trunk, measuring = _trunk_motion(trial.path, trial.time_s, trial.rate_hz, raw, rm, trial.com_offset_m,
+                                              sm)
+    for k in trial.pack_labels:
+        markers[k] = lowpass_stretches(markers_m[k], trial.rate_hz, sm.position_cutoff_hz, min_len,
+                                       where=str(trial.path))
+    return replace(trial, trunk=trunk, measuring_trunk=measuring, markers=markers, smoothing=sm)
 
 
 def _pack_tracks(raw: MarkerTrial, pack: Pack, labels: dict, rows: slice, cutoff_hz: float, max_gap_s: float,

@@ -48,12 +48,16 @@ def _legend(ax):
     ax.legend(handles=h, fontsize=7, loc="best", framealpha=0.9)
 
 
-def _curve(ax, mean, sd, color, label):
+def _curve(ax, mean, sd, color, label, unc=None):
+    """The mean curve, its cycle-to-cycle SD dashed (the paper's style) and, where given, the mean curve's
+    marker-noise band (1 SD, shaded)."""
     pct = np.linspace(0.0, 100.0, len(mean))
     ax.plot(pct, mean, color=color, lw=1.6, label=label)
     if sd is not None and len(sd) and np.all(np.isfinite(sd)):
         ax.plot(pct, mean + sd, color=color, lw=0.9, ls="--")
         ax.plot(pct, mean - sd, color=color, lw=0.9, ls="--")
+    if unc is not None and len(unc) and np.all(np.isfinite(unc)):
+        ax.fill_between(pct, mean - unc, mean + unc, color=color, alpha=0.25, lw=0)
 
 
 def _save(fig, path, fmt: str) -> None:
@@ -66,8 +70,9 @@ def _save(fig, path, fmt: str) -> None:
 def curves_of(res) -> CycleCurves:
     """The figures' data from a ReplayResult."""
     return CycleCurves(mean_sim=res.mean_sim, sd_sim=res.sd_sim, mean_meas=res.mean_meas, sd_meas=res.sd_meas,
-                       trunk_dy=res.trunk_dy, phases=res.phases or {}, caption=condition_text(res) if res.n_cycles else "",
-                       n_cycles=res.n_cycles, cycle_side=res.cycle_side)
+                       trunk_dy=res.trunk_dy, phases=res.phases or {},
+                       caption=condition_text(res) if res.n_cycles else "", n_cycles=res.n_cycles,
+                       cycle_side=res.cycle_side, unc_sim=res.bands.sim, unc_meas=res.bands.meas)
 
 
 def figure_objects(c: CycleCurves) -> dict:
@@ -85,9 +90,10 @@ def figure_objects(c: CycleCurves) -> dict:
     fig, (a, b) = plt.subplots(2, 1, figsize=(6.4, 6.4), sharex=True)
     for ax in (a, b):
         _shade(ax, ph)
-    _curve(a, c.mean_sim["u_m"] * 1e3, c.sd_sim["u_m"] * 1e3, RED, "simulated")
+    mm = (lambda d, ch: d[ch] * 1e3 if ch in d else None)  # noqa: E731
+    _curve(a, c.mean_sim["u_m"] * 1e3, c.sd_sim["u_m"] * 1e3, RED, "simulated", mm(c.unc_sim, "u_m"))
     if "u_m" in c.mean_meas:
-        _curve(a, c.mean_meas["u_m"] * 1e3, c.sd_meas["u_m"] * 1e3, BLUE, "measured")
+        _curve(a, c.mean_meas["u_m"] * 1e3, c.sd_meas["u_m"] * 1e3, BLUE, "measured", mm(c.unc_meas, "u_m"))
     a.set_ylabel("u (mm)")
     a.set_title("(a) pack displacement along the back", loc="left", fontsize=9)
     _legend(a)
@@ -106,6 +112,36 @@ def figure_objects(c: CycleCurves) -> dict:
     return figs
 
 
+def residual_figure(smoothing: dict, title: str = ""):
+    """Winter's residual analysis of one trial (summary.json's ``smoothing``): residual RMS against the cut-off
+    per axis, the noise lines and the cut-offs chosen (packmj.lab.smoothing)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ra = smoothing.get("residual_analysis") or {}
+    fig, axs = plt.subplots(1, len(ra), figsize=(3.4 * max(len(ra), 1), 4.2), squeeze=False)
+    scale = {"position": (1e3, "mm"), "orientation": (1e3, "mrad")}
+    for ax, (what, a) in zip(axs[0], ra.items()):
+        k, unit = scale.get(what, (1.0, ""))
+        f = np.asarray(a["grid_hz"], dtype=float)
+        for axis, r, n0, sl, fc in zip(a["axes"], a["residual_rms"], a["noise_rms"], a["noise_slope_per_hz"],
+                                       a["cutoff_hz"]):
+            line, = ax.plot(f, np.asarray(r) * k, lw=1.2, label=f"{axis}: {fc:.1f} Hz")
+            ax.plot(f, (n0 + sl * f) * k, lw=0.8, ls=":", color=line.get_color())
+        chosen = smoothing.get("position_cutoff_hz" if what == "position" else "orientation_cutoff_hz")
+        if chosen:
+            ax.axvline(chosen, color="k", lw=0.9, ls="--")
+        ax.set_xlabel("cut-off (Hz)")
+        ax.set_ylabel(f"residual RMS ({unit})")
+        ax.set_title(f"{what}" + (f": {chosen:.2f} Hz" if chosen else ": not filtered again"), loc="left", fontsize=9)
+        ax.legend(fontsize=7, frameon=False)
+    fig.suptitle(title, fontsize=8)
+    fig.tight_layout(rect=(0, 0, 1, 0.93))
+    return fig
+
+
 def moment_figure(c: CycleCurves):
     """The pack's moment on the trunk about the trunk CoM, M_pack x, y, z (trunk axes), as the force figure."""
     return _channel_panels(c, tuple((f"Mpack_{a}_Nm", f"({'abc'[i]}) pack moment on the trunk M_pack,{a} (trunk axes)")
@@ -122,9 +158,9 @@ def _channel_panels(c: CycleCurves, panels, ylabel: str):
     fig, axs = plt.subplots(len(panels), 1, figsize=(6.4, 2.8 * len(panels)), sharex=True)
     for ax, (ch, title) in zip(axs, panels):
         _shade(ax, c.phases or {})
-        _curve(ax, c.mean_sim[ch], c.sd_sim[ch], RED, "simulated")
+        _curve(ax, c.mean_sim[ch], c.sd_sim[ch], RED, "simulated", c.unc_sim.get(ch))
         if ch in c.mean_meas:
-            _curve(ax, c.mean_meas[ch], c.sd_meas[ch], BLUE, "measured")
+            _curve(ax, c.mean_meas[ch], c.sd_meas[ch], BLUE, "measured", c.unc_meas.get(ch))
         ax.set_ylabel(ylabel)
         ax.set_title(title, loc="left", fontsize=9)
     _legend(axs[0])

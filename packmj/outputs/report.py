@@ -28,7 +28,7 @@ import numpy as np
 from packmj.errors import PackmjError
 from packmj.files import read_json_object, write_atomic
 from packmj.model.effects import unit_of
-from packmj.outputs.figures import figure_objects, moment_figure
+from packmj.outputs.figures import figure_objects, moment_figure, residual_figure
 from packmj.version import __version__
 from packmj.workflows.discrepancy import FAMILY_ALPHA, P_DIFFERS, display_unit, smallest_p
 from packmj.workflows.discrepancy import MAIN_CHANNELS as PRIMARY
@@ -110,6 +110,17 @@ def _differs(g: dict | None) -> bool:
     return g is not None and g.get("p_value") is not None and g["p_value"] < P_DIFFERS
 
 
+def _noise_dominated(sm: dict) -> dict:
+    """Channel -> which sides ("simulated", "measured") the bootstrap found noise-dominated (summary.json)."""
+    un = sm.get("uncertainty") or {}
+    out: dict = {}
+    for side, word in (("sim", "simulated"), ("meas", "measured")):
+        for ch, v in (un.get(side) or {}).items():
+            if isinstance(v, dict) and v.get("noise_dominated"):
+                out.setdefault(ch, []).append(word)
+    return out
+
+
 def _measured_cycles(sm: dict) -> int:
     return sum(len(t.get("cycles", [])) for t in sm.get("trials", []) if t.get("mode") == "compare")
 
@@ -140,18 +151,25 @@ def _replay_verdict(sm: dict) -> tuple[str, str]:
         return "warn", (f"<b>Not decisive.</b> With {k} measured cycles the test cannot reach p &lt; {P_DIFFERS:.3g} "
                         f"(its smallest p is {smallest_p(k):.3g}); record at least 9 gait cycles.{at_floor} The "
                         "curves and the error metrics are below.")
-    bad = [ch for ch in PRIMARY if _differs(gaps.get(ch))]
-    other = [ch for ch, g in gaps.items() if _differs(g) and ch not in PRIMARY]
+    noisy = _noise_dominated(sm)
+    noisy_txt = (" Not judged, being noise-dominated (their marker-noise band exceeds "
+                 f"{100 * (sm.get('uncertainty') or {}).get('noise_dominated_above', 0):.0f} % of the curve's range, so "
+                 "agreement or disagreement there is not evidence): "
+                 + "; ".join(f"{ch} ({' and '.join(v)})" for ch, v in noisy.items()) + "." if noisy else "")
+    bad = [ch for ch in PRIMARY if _differs(gaps.get(ch)) and ch not in noisy]
+    other = [ch for ch, g in gaps.items() if _differs(g) and ch not in PRIMARY and ch not in noisy]
     if not bad and not other:
         return "good", (f"<b>The model agrees with the measurement.</b> Over {n} gait cycles, no channel differs "
-                        f"from the measured one by more than the cycle-to-cycle variability explains.{weak_txt}")
+                        f"from the measured one by more than the cycle-to-cycle variability explains.{weak_txt}"
+                        f"{noisy_txt}")
     if not bad:
         return "warn", (f"<b>The model agrees on the pack's displacement, forces and moments</b> over {n} gait cycles; "
-                        f"it differs beyond the cycle-to-cycle variability only on {', '.join(other)}.{weak_txt}")
+                        f"it differs beyond the cycle-to-cycle variability only on {', '.join(other)}.{weak_txt}"
+                        f"{noisy_txt}")
     items = "".join(f"<li>{_e(gaps[ch]['evidence'])}</li>" for ch in bad)
     return "bad", (f"<b>The model does not agree with the measurement</b> on {len(bad)} of the {len(PRIMARY)} main "
                    f"channels over {n} gait cycles (differences beyond the cycle-to-cycle variability):<ul>{items}</ul>"
-                   "<code>packmj discover</code> looks for the effect that is missing.")
+                   f"<code>packmj discover</code> looks for the effect that is missing.{noisy_txt}")
 
 
 def _scaled(m: dict, key: str, scale: float):
@@ -159,7 +177,9 @@ def _scaled(m: dict, key: str, scale: float):
     return None if not isinstance(v, (int, float)) else v * scale
 
 
-def _tag(g: dict | None, decisive: bool) -> str:
+def _tag(g: dict | None, decisive: bool, noisy: bool = False) -> str:
+    if noisy:
+        return "<span class='tag na'>noise-dominated</span>"
     if g is None:
         return "<span class='tag na'>not tested</span>"
     if not decisive:
@@ -167,6 +187,40 @@ def _tag(g: dict | None, decisive: bool) -> str:
     if _differs(g):
         return "<span class='tag bad'>differs</span>"
     return "<span class='tag good'>agrees</span>" + ("*" if (g.get("p_value") or 1) < 0.05 else "")
+
+
+def _smoothing_parts(sm: dict) -> list[str]:
+    """The markers' smoothing per trial (cut-offs, noise found, the residual analysis as a figure) and the
+    marker-noise bands: what the curves' shaded bands mean and which channels they swamp."""
+    out, figs = [], []
+    for t in sm.get("trials") or []:
+        s = t.get("smoothing")
+        if not isinstance(s, dict):
+            continue
+        name = Path(t["file"]).name
+        noise = s.get("marker_noise_m")
+        out.append(f"<li><b>{_e(name)}</b>: markers {_num(s.get('position_cutoff_hz'), 3)} Hz "
+                   f"({_e(s.get('position_how'))}), orientation "
+                   + (f"{_num(s.get('orientation_cutoff_hz'), 3)} Hz" if s.get("orientation_cutoff_hz") else
+                      "not low-passed again")
+                   + (f"; marker noise {noise * 1e3:.2f} mm RMS" if isinstance(noise, (int, float)) else "") + "</li>")
+        if s.get("residual_analysis"):
+            figs.append(_img(_png(residual_figure(s, name)), f"residual analysis {name}"))
+    if not out:
+        return []
+    un = sm.get("uncertainty") or {}
+    bands = (f" The shaded band around each mean curve is its 1-SD marker-noise band ({un['n_replicates']} bootstrap "
+             "replicates: fresh noise of the estimated size, smoothed again, simulated and measured again); the "
+             "dashed lines are the cycle-to-cycle SD." if un.get("n_replicates") else "")
+    noisy = _noise_dominated(sm)
+    words = (" <b>Noise-dominated</b>: " + "; ".join(f"{_e(ch)} ({' and '.join(v)})" for ch, v in noisy.items())
+             + " — their band is a large part of their range: their curves' shape is mostly marker noise, and the "
+             "report does not call them agreeing or disagreeing." if noisy else
+             (" No channel is noise-dominated." if un.get("n_replicates") else ""))
+    return ["<h3>Smoothing and marker noise</h3><p>The markers are low-passed before they are differentiated; the "
+            "cut-offs come from Winter's residual analysis of each trial's raw trunk markers unless the marker map "
+            f"gives numbers.{bands}{words}</p><ul>" + "".join(out) + "</ul><div class='figs'>" + "".join(figs)
+            + "</div>"]
 
 
 def replay_section(folder: Path) -> str:
@@ -195,7 +249,7 @@ def replay_section(folder: Path) -> str:
         rows = []
         for ch, m in metrics.items():
             g = gaps.get(ch)
-            tag = _tag(g, decisive)
+            tag = _tag(g, decisive, ch in _noise_dominated(sm))
             sc, unit = display_unit(ch)
             rows.append([f"<b>{_e(ch)}</b>" if ch in PRIMARY else _e(ch), tag, _e(unit), _num(_scaled(m, "mean_sim", sc)),
                          _num(_scaled(m, "mean_meas", sc)), _num(_scaled(m, "rmse", sc), 3), _num(m.get("nrmse"), 3),
@@ -213,7 +267,8 @@ def replay_section(folder: Path) -> str:
                    "x normal to the back, y along it, z lateral.</p>")
         out.append(_table(["channel", "verdict", "unit", "sim mean", "meas mean", "RMSE", "nRMSE", "r", "p", "where"],
                           rows, left=(0, 1, 2, 9)))
-    elif curves.mean_sim:
+    out += _smoothing_parts(sm)
+    if curves.mean_sim and not metrics:
         rows = [[_e(ch), _num(np.min(curves.mean_sim[ch])), _num(np.max(curves.mean_sim[ch])),
                  _num(np.mean(curves.mean_sim[ch]))] for ch in PRIMARY if ch in curves.mean_sim]
         out.append("<h3>Simulated over the gait cycle</h3>" + _table(["channel", "min", "max", "mean"], rows))

@@ -21,7 +21,7 @@ Simulated cycle curves, ``sim_mode``:
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -35,12 +35,12 @@ from packmj.lab import cycles as cyc
 from packmj.lab.markermap import MarkerMap
 from packmj.lab.measured import MeasuredPack, measure_trial_pack
 from packmj.lab.trial import Trial, load_trial
-from packmj.model.frames import continuous_quat_wxyz, gravity_pack
+from packmj.model.frames import gravity_pack
 from packmj.model.pack import G_MPS2, Pack, parameter_table, static_state
 from packmj.model.response import CHANNELS, SPLIT_COLUMNS, PackResponse
-from packmj.model.trunk import TrunkMotion
 from packmj.workflows import metrics as met
 from packmj.workflows.discrepancy import MAIN_CHANNELS, MIN_CYCLES, P_DIFFERS, gaps_of
+from packmj.workflows.uncertainty import N_REPLICATES, NOISE_DOMINATED, Bands, noise_bands, resampled
 
 SIM_MODES = ("steady", "continuous")
 #: The steady-state continuation starts this long before the first cycle (spline start-up kept out of it), s.
@@ -61,6 +61,9 @@ class TrialResult:
     curves_sim: dict                  # channel -> (K, 101)
     curves_meas: dict                 # channel -> (K, 101) (empty when simulate-only)
     curves_trunk_dy: np.ndarray       # (K, 101) trunk CoM height minus its cycle mean, m
+    curve_time_s: np.ndarray | None = None   # the samples of the simulation the cycle curves come from
+    curve_x0: tuple = ()                     # and its initial state
+    curve_cycle_index: int | None = None     # steady: the initial state's index on the first cycle's grid
 
 
 @dataclass(frozen=True)
@@ -79,6 +82,7 @@ class ReplayResult:
     phases: dict = field(default_factory=dict)
     gaps: dict = field(default_factory=dict)        # channel -> discrepancy.ChannelGap (compare mode, >= 5 cycles)
     warnings: tuple = ()
+    bands: Bands = field(default_factory=Bands)     # the mean curves' 1-SD marker-noise bands (uncertainty)
 
     @property
     def n_cycles(self) -> int:
@@ -128,9 +132,9 @@ def _strides(trial: Trial) -> list[dict]:
     return sorted(out, key=lambda s: s["start_s"])
 
 
-def _steady_run(pack: Pack, trial: Trial, c0, engine: str) -> tuple[np.ndarray, dict, tuple]:
+def _steady_run(pack: Pack, trial: Trial, c0, engine: str) -> tuple[np.ndarray, dict, tuple, int]:
     """Simulation from the periodic steady state of cycle c0 to the end of the trial: (times, simulate-output
-    columns, initial state). It starts LEAD_S before c0's heel strike, in the state the periodic solution has
+    columns, initial state, its sample index j on the cycle's grid). It starts LEAD_S before c0's heel strike, in the state the periodic solution has
     LEAD_S before the end of its cycle, so that the new trunk spline's start is not inside any cycle."""
     t, ss = cycle_steady_state(pack, trial.trunk, c0.start_s, c0.end_s, rate_hz=trial.rate_hz, engine=engine)
     resp = ss.response
@@ -141,10 +145,8 @@ def _steady_run(pack: Pack, trial: Trial, c0, engine: str) -> tuple[np.ndarray, 
     dt = 1.0 / trial.rate_hz
     t_start = max(c0.start_s - lead, trial.time_s[0])
     tt = t_start + dt * np.arange(int(np.floor((trial.time_s[-1] - t_start) / dt + 1e-9)) + 1)
-    s = trial.trunk.evaluate(tt)
-    run = make_engine(pack, TrunkMotion(tt, s.pos_m, continuous_quat_wxyz(s.R_trunk_to_world),
-                                        source=f"{trial.path} from {t_start:.3f} s"), engine).run(*x0)
-    return tt, run.columns(), x0
+    run = make_engine(pack, resampled(trial.trunk, tt), engine).run(*x0)
+    return tt, run.columns(), x0, j
 
 
 def trial_cycles(trial: Trial, cycle_side: str = "left"):
@@ -173,10 +175,11 @@ def replay_trial(trial: Trial, pack: Pack, *, engine: str = "mujoco", cycle_side
     t = trial.time_s
     y_com = trial.trunk.samples.pos_m[:, 1]
     cs, cm, dy = {ch: [] for ch in CHANNELS}, {ch: [] for ch in CHANNELS} if meas is not None else {}, []
-    ts, cols = t, sim_cols
+    ts, cols, x_start, j_cycle = t, sim_cols, x0, None
     if sim_mode == "steady" and cycles:
-        ts, cols, x0 = _steady_run(pack, trial, cycles[0], engine)
-        sim.info["cycle_curves"] = f"from the steady state of the first cycle (u {x0[0] * 1e3:.2f} mm, u_dot {x0[1]:.4f} m/s)"
+        ts, cols, x_start, j_cycle = _steady_run(pack, trial, cycles[0], engine)
+        sim.info["cycle_curves"] = (f"from the steady state of the first cycle (u {x_start[0] * 1e3:.2f} mm, u_dot "
+                                    f"{x_start[1]:.4f} m/s)")
     for c in cycles:
         for ch in CHANNELS:
             cs[ch].append(cyc.normalise(ts, cols[ch], c, N_POINTS))
@@ -187,10 +190,12 @@ def replay_trial(trial: Trial, pack: Pack, *, engine: str = "mujoco", cycle_side
     stack = (lambda d: {k: np.array(v).reshape(len(cycles), N_POINTS) for k, v in d.items()})
     return TrialResult(trial=trial, sim=sim, meas=meas, cycles=list(cycles), rejected=list(rejected),
                        strides=_strides(trial), curves_sim=stack(cs), curves_meas=stack(cm),
-                       curves_trunk_dy=np.array(dy).reshape(len(cycles), N_POINTS))
+                       curves_trunk_dy=np.array(dy).reshape(len(cycles), N_POINTS), curve_time_s=ts,
+                       curve_x0=tuple(float(v) for v in x_start), curve_cycle_index=j_cycle)
 
 
 def replay(paths, pack: Pack, mm: MarkerMap, *, grf=None, engine: str = "mujoco", sim_mode: str = "steady",
+           bootstrap: int = N_REPLICATES,
            progress=None) -> ReplayResult:
     """Load, simulate, measure and compare every trial; ensemble over all their cycles.
 
@@ -209,6 +214,9 @@ def replay(paths, pack: Pack, mm: MarkerMap, *, grf=None, engine: str = "mujoco"
     sim_mode : str, optional
         "steady" (default: the cycles from the periodic steady state of each trial's first cycle on) or
         "continuous" (cut from the whole-trial simulation); see the module docstring.
+    bootstrap : int, optional
+        Replicates of the marker-noise bootstrap (packmj.workflows.uncertainty; default N_REPLICATES, 0: no
+        bands).
     progress : callable, optional
         ``progress(message)`` after each trial; its attribute ``status``, if it has one, is called with a message
         before each stage (default none).
@@ -249,7 +257,12 @@ def replay(paths, pack: Pack, mm: MarkerMap, *, grf=None, engine: str = "mujoco"
             progress(f"{trial.name}: {len(results[-1].cycles)} cycle(s)")
     if status:
         status("ensemble over the cycles, test against the cycle-to-cycle variability")
-    return ensemble(results, pack, engine=engine, cycle_side=mm.cycle_side, sim_mode=sim_mode)
+    res = ensemble(results, pack, engine=engine, cycle_side=mm.cycle_side, sim_mode=sim_mode)
+    if bootstrap and res.n_cycles:
+        if status:
+            status(f"marker-noise bands: {bootstrap} bootstrap replicates")
+        res = replace(res, bands=noise_bands(results, pack, n_replicates=bootstrap))
+    return res
 
 
 def pair_grf(paths, grf) -> dict:
@@ -344,7 +357,8 @@ def timeseries_frame(res: ReplayResult) -> pd.DataFrame:
 
 
 def cycles_frame(res: ReplayResult) -> pd.DataFrame:
-    """Gait-normalised table: gait_pct 0..100, then <sim|meas>_<channel>_<mean|sd>, trunk_dy_m_<mean|sd>."""
+    """Gait-normalised table: gait_pct 0..100, then <sim|meas>_<channel>_<mean|sd>, trunk_dy_m_<mean|sd>, and
+    (with the bootstrap) <sim|meas>_<channel>_unc, the mean curves' 1-SD marker-noise bands."""
     d = {"gait_pct": np.arange(N_POINTS, dtype=float)}
     if res.n_cycles:
         d["trunk_dy_m_mean"], d["trunk_dy_m_sd"] = res.trunk_dy
@@ -354,6 +368,10 @@ def cycles_frame(res: ReplayResult) -> pd.DataFrame:
     for ch in CHANNELS:
         if ch in res.mean_meas:
             d[f"meas_{ch}_mean"], d[f"meas_{ch}_sd"] = res.mean_meas[ch], res.sd_meas[ch]
+    for side, bands in (("sim", res.bands.sim), ("meas", res.bands.meas)):
+        for ch in CHANNELS:
+            if ch in bands:
+                d[f"{side}_{ch}_unc"] = bands[ch]
     return pd.DataFrame(d)
 
 
@@ -420,8 +438,24 @@ def summary_dict(res: ReplayResult) -> dict:
                              "harmonics": [h.__dict__ for h in g.harmonics if h.significant],
                              "rms_residual": g.rms_residual, "rms_cycle_variability": g.rms_variability}
                         for ch, g in res.gaps.items()},
+        "uncertainty": uncertainty_summary(res),
         "warnings": list(res.warnings) + [_named(Path(t["file"]).name, w) for t in trials for w in t["warnings"]],
     })
+
+
+def uncertainty_summary(res: ReplayResult) -> dict:
+    """summary.json's ``uncertainty``: the bootstrap's size and per channel the band's RMS against the mean
+    curve's range, and whether the channel is noise-dominated (packmj.workflows.uncertainty)."""
+    b = res.bands
+    if not b.n_replicates:
+        return {"n_replicates": 0}
+    out = {"n_replicates": b.n_replicates, "marker_noise_m": list(b.noise_m),
+           "noise_dominated_above": NOISE_DOMINATED}
+    for side, mean in (("sim", res.mean_sim), ("meas", res.mean_meas)):
+        ratio = b.noise_to_range(mean, side)
+        out[side] = {ch: {"band_rms": float(np.sqrt(np.mean((b.sim if side == "sim" else b.meas)[ch] ** 2))),
+                          "noise_to_range": r, "noise_dominated": r > NOISE_DOMINATED} for ch, r in ratio.items()}
+    return out
 
 
 def write_replay(res: ReplayResult, out_dir: str | Path) -> dict[str, Path]:
@@ -504,11 +538,25 @@ def summary_text(res: ReplayResult) -> str:
                      + (f" (e.g. {sig[0].evidence()})" if sig else "")
                      + f"; main channels at a family-wise 5 % (p < {P_DIFFERS:.3g}, as packmj report): "
                      + (", ".join(main) if main else "none"))
+    un = sm["uncertainty"]
+    if un["n_replicates"]:
+        noisy = [f"{side} {ch}" for side in ("sim", "meas") for ch, v in un.get(side, {}).items()
+                 if v["noise_dominated"]]
+        lines.append(f"  marker-noise bands ({un['n_replicates']} bootstrap replicates): "
+                     + (f"noise-dominated (band > {NOISE_DOMINATED:.0%} of the curve's range; their agreement or "
+                        f"disagreement is not evidence): {', '.join(noisy)}" if noisy else
+                        f"no channel noise-dominated (largest band {_largest_band(un)})"))
     for w in sm["warnings"][:MAX_WARNING_LINES]:
         lines.append(f"  warning: {w}")
     if len(sm["warnings"]) > MAX_WARNING_LINES:
         lines.append(f"  ... {len(sm['warnings']) - MAX_WARNING_LINES} more warnings in summary.json")
     return "\n".join(lines)
+
+
+def _largest_band(un: dict) -> str:
+    side, ch, v = max(((side, ch, v) for side in ("sim", "meas") for ch, v in un.get(side, {}).items()),
+                      key=lambda x: x[2]["noise_to_range"])
+    return f"{side} {ch}: {v['noise_to_range']:.1%} of its range"
 
 
 def read_curves(out_dir) -> tuple[dict, cyc.CycleCurves]:
@@ -545,7 +593,8 @@ def read_curves(out_dir) -> tuple[dict, cyc.CycleCurves]:
     curves = cyc.CycleCurves(mean_sim=pick("sim", "mean"), sd_sim=pick("sim", "sd"), mean_meas=pick("meas", "mean"),
                              sd_meas=pick("meas", "sd"), trunk_dy=dy, phases=sm.get("phases") or {},
                              caption=sm.get("condition", ""), n_cycles=int(sm.get("cycles_total", 0)),
-                             cycle_side=sm.get("cycle_side", "left"))
+                             cycle_side=sm.get("cycle_side", "left"), unc_sim=pick("sim", "unc"),
+                             unc_meas=pick("meas", "unc"))
     return sm, curves
 
 
