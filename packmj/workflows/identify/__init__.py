@@ -14,12 +14,16 @@ Rig, by time-domain least squares (for comparison): the rig simulated with theta
 perturbed parameter sets, in one batch: packmj.engines.chain) until periodic, its pack acceleration compared with the
 measured one sample by sample (scipy.optimize.least_squares from the harmonic estimate).
 
-Gait (in vivo): the pack slide simulated with theta, driven by the measured trunk motion of each trial from the
-measured u, u_dot at the first sample, compared with the measured u and F_py (eq. 11) after a 1 s burn-in.
+Gait (in vivo): the pack slide simulated with theta, driven by the measured trunk motion of each trial (in the
+frame the measured pack is expressed in) from the measured u, u_dot at the first sample, compared with the
+measured u and F_py (eq. 11) after a 1 s burn-in: the stride harmonics of the mean residual cycle, weighted by
+their cycle-to-cycle covariance (the noise model, measured once from a first fit; docs/identification.md), which
+the forward selection's likelihood ratios and the lack-of-fit verdict (residual variance > 2x the noise model)
+share.
 
 Joint: the rig's harmonic-balance equations and the gait residuals stacked. Weights (stated): every residual is
-divided by its noise SD, estimated from the data (rig: per run, from the harmonic-fit residual; gait: per trial
-and channel, the RMS residual of a first fit), so each block enters as in maximum likelihood.
+divided by its noise SD, estimated from the data (rig: per run, from the harmonic-fit residual; gait: the noise
+model above), so each block enters as in maximum likelihood.
 
 Uncertainty: covariance s^2 (J^T J)^-1 at the solution (J over theta and the nuisance offsets; s^2 the
 residual variance), correlations, and a diagnosis: a parameter is *poorly determined* when its SD exceeds
