@@ -7,6 +7,7 @@ from packmj.errors import PackmjError
 from packmj.model.pack import load_pack
 from packmj.progress import Progress
 from packmj.workflows.discovery import discover_files, write_discovery
+from packmj.workflows.discrepancy import display_unit
 
 
 def cmd_discover(args) -> int:
@@ -25,6 +26,9 @@ def cmd_discover(args) -> int:
     print(f"packmj discover: {d.n_cycles} cycles from {len(d.trials)} trial(s): {d.effect}"
           + (f" (effects in order: {', '.join(d.effects)})" if d.effects else ""))
     print(f"  {d.evidence}")
+    if js["remainder"]:
+        print("  remainder (flagged, not explained): " + "; ".join(
+            _remainder_line(ch, c) for ch, c in js["remainder"]["channels"].items()))
     first = (js["steps"][0]["gaps"] if js["steps"] else {})
     sig = [k for k in js["gap_before"] if first.get(k, {}).get("significant")] or list(js["gap_before"])
     ch = max(sig, key=lambda k: js["gap_before"][k] or 0.0)  # the largest of the gaps beyond the variability
@@ -33,6 +37,14 @@ def cmd_discover(args) -> int:
         if js["gap_before"][k] is not None and js["gap_after"][k] is not None) + f" (largest significant gap: {ch})")
     print(f"wrote {', '.join(str(p) for p in paths.values())}")
     return 0
+
+
+def _remainder_line(ch: str, c: dict) -> str:
+    """One channel of discovery.json's ``remainder`` in a few words (display unit)."""
+    sc, unit = display_unit(ch)
+    where = ", ".join(f"{r['start_pct']:.0f}-{r['end_pct']:.0f} %" for r in c["regions"]) or "the cycle"
+    return (f"{ch} up to {abs(c['peak_residual']) * sc:.3g} {unit} at {where} of the cycle (p = {c['p_value']:.2g}; "
+            f"RMS {c['ratio_to_cycle_sd']:.2f} of the cycle-to-cycle SD)")
 
 
 def register(subparsers) -> None:

@@ -21,13 +21,17 @@ Workflow (docs/discovery.md#discovery), on trials with measured pack motion:
    held-out loss significantly lower). Else the answer is ``unexplained`` (a significant gap no candidate
    explains) -- never a confident wrong name. No significant gap at all: ``none``.
 4. **Add** the winner, re-simulate, and repeat from 1 while a further effect is significant (at most
-   ``max_effects``). The gap before and after is the held-out nRMSE per channel (mean curves over all
-   cycles, each cycle predicted by the fit that did not see it). The MuJoCo engine re-simulates the final model
-   as a cross-check of the analytic twin.
+   ``max_effects``) -- unless what the effects found leave is a small *remainder* (``REMAINDER_SD``: at most a
+   third of the model's systematic gap and of the residual's cycle-to-cycle SD): then the effects are the answer
+   and the remainder is flagged beside them (``Discovery.remainder``). A gap left that is not small, with no
+   candidate explaining it, makes the answer ``unexplained`` (the effects found only ``partial``). The gap before
+   and after is the held-out nRMSE per channel (mean curves over all cycles, each cycle predicted by the fit
+   that did not see it). The MuJoCo engine re-simulates the final model as a cross-check of the analytic twin.
 
 The prediction of a measured channel is what the measurement pipeline would compute (packmj.lab.measured): the
 pack's slide s = w + u and lateral position z relative to the trunk, and the forces as the stated mass times
-the pack CoM's acceleration minus gravity (so a ``mass_error`` changes the motion, not the scale of eq. 11).
+the pack CoM's acceleration minus gravity (so a ``mass_error`` changes the motion, not the scale of eq. 11), all
+from the trunk the measured pack is expressed in (``Trial.measuring_trunk``).
 """
 
 from __future__ import annotations
@@ -79,6 +83,15 @@ EQUIV_FRACTION = 0.02
 #: Candidates whose all-cycle fit removes less than this fraction of the (training) gap are not cross-validated.
 CV_MIN = 0.1
 ALPHA = 0.05
+#: The remainder rule (docs/discovery.md#the-remainder). Once effects are found, a gap still significant is a
+#: *remainder* -- flagged beside the effects named, no further candidate fitted -- when it is small against both
+#: references of its size: its RMS is at most REMAINDER_SD of the gap the last effect found was added to (that
+#: effect removes at least REMAINDER_REMOVED = 1 - REMAINDER_SD^2 of that systematic held-out gap, summed over
+#: channels in units of their noise floor: it explains, it does not chip at something else), and at most
+#: REMAINDER_SD of the cycle-to-cycle SD of the residual on every channel still significant. Otherwise, with no
+#: candidate explaining it, the answer is ``unexplained``.
+REMAINDER_SD = 1.0 / 3.0
+REMAINDER_REMOVED = 1.0 - REMAINDER_SD ** 2
 
 
 # --------------------------------------------------------------------------------------------- the workflow
@@ -107,6 +120,8 @@ class Discovery:
     phases: dict = field(default_factory=dict)
     sigma: dict = field(default_factory=dict)
     partial: list = field(default_factory=list)   # effects that explained part of an unexplained gap
+    remainder: dict | None = None                  # the small gap left beside the effects named (_remainder)
+    remainder_check: dict | None = None            # the remainder rule's measurement, whatever its verdict
 
     def to_json(self) -> dict:
         last = self.steps[-1].ranking if self.steps else []
@@ -121,11 +136,13 @@ class Discovery:
                        "gaps": {ch: {"significant": g.p_value < ALPHA / len(FIT_CHANNELS), "p_value": g.p_value,
                                      "evidence": g.evidence()} for ch, g in s.gaps.items()}} for s in self.steps],
             "last_ranking": last,
+            "remainder": self.remainder, "remainder_check": self.remainder_check,
             "pack": pack_to_toml(self.pack_out),
             "cycles": self.n_cycles, "trials": self.trials, "channel_sigma": self.sigma,
             "engine_check": self.engine_check,
             "method": {"folds": FOLDS, "min_explained": MIN_EXPLAINED, "alpha": ALPHA, "collinear": COLLINEAR,
-                       "channels": list(FIT_CHANNELS), "burn_in_s": BURN_IN_S, "dt_max_s": FIT_DT_MAX_S},
+                       "channels": list(FIT_CHANNELS), "burn_in_s": BURN_IN_S, "dt_max_s": FIT_DT_MAX_S,
+                       "remainder_sd": REMAINDER_SD, "remainder_removed": REMAINDER_REMOVED},
         })
 
 
@@ -175,16 +192,21 @@ def _discover(data: Data, pack: Pack, *, max_effects, candidates, progress, phas
     data.set_sigma(base_preds)
     before = fit_model(data, cur)
     current = before
-    steps, found = [], []
+    steps, found, chain = [], [], [before]  # chain: the fits, one more effect each
     answer = None
     while True:
-        gaps = _gaps(current, phases)
+        gaps, left = _gaps(current, phases), None
         sig = _significant(gaps)
         if not sig:
             steps.append(Step(gaps, [], None, "no channel differs beyond cycle-to-cycle variability"))
             if not found:
                 answer = "none"
             break
+        if found:  # what the effects found leave: a small remainder ends the search (docs: the remainder)
+            left = _remainder(data.sigma, before, chain[-2], current, gaps)
+            if left["small"]:
+                steps.append(Step(gaps, [], None, "what is left is a small remainder: " + _remainder_reason(left)))
+                break
         if len(found) >= max_effects:
             steps.append(Step(gaps, [], None, f"stopped after {max_effects} effects"))
             break
@@ -202,20 +224,73 @@ def _discover(data: Data, pack: Pack, *, max_effects, candidates, progress, phas
             break
         found.append(winner)
         current = fits[winner]
+        chain.append(current)
     after = current
     partial = []
-    if answer is None and _significant(steps[-1].gaps):
-        # a significant gap is left that no candidate explains: the effects found are only part of the story,
-        # so no name is given with confidence and the pack is not changed
+    if left is not None and not left["small"]:
+        # a significant gap is left that no candidate explains and that is not a small remainder: the effects
+        # found are only part of the story, so no name is given with confidence and the pack is not changed
         partial, found, answer = found, [], "unexplained"
         after = before
     effect = answer if answer is not None else found[0]
     out_pack = replace(after.model.pack(after.x) if after.model.n else pack,
                        source=f"{pack.source} + discovered {', '.join(found) or 'nothing'}")
-    ev = _evidence(steps, found, before, after, effect, partial)
+    ev = _evidence(steps, found, before, after, effect, partial, left)
     return Discovery(effect=effect, effects=found, steps=steps, before=before, after=after, pack_out=out_pack,
-                     evidence=ev, partial=partial, n_cycles=data.n_cycles, trials=[t.name for t in data.trials], phases=phases or {},
-                     sigma=dict(data.sigma))
+                     evidence=ev, partial=partial, n_cycles=data.n_cycles, trials=[t.name for t in data.trials],
+                     phases=phases or {}, sigma=dict(data.sigma),
+                     remainder=left if answer is None else None, remainder_check=left)
+
+
+def _systematic(fit: Fit) -> dict:
+    """Per channel: (systematic mean square, cycle-to-cycle variance) of the fit's held-out residual measured -
+    simulated over the K cycles, channel unit squared, both averaged over the cycle's points: the mean residual
+    curve squared less its expected noise (variance / K: unbiased, 0 on average without a systematic part, so it
+    can be < 0), and the variance of the residual across the cycles (ddof 1), as the discrepancy test sees them."""
+    out = {}
+    for ch in FIT_CHANNELS:
+        sim, meas = _stack(fit.heldout_preds, ch)
+        d = meas - sim
+        var = float(np.mean(np.var(d, axis=0, ddof=1)))
+        out[ch] = (float(np.mean(d.mean(axis=0) ** 2)) - var / len(d), var)
+    return out
+
+
+def _remainder(sigma: dict, start: Fit, prev: Fit, after: Fit, gaps: dict) -> dict:
+    """The gap left by the effects found, measured for the remainder rule (docs/discovery.md#the-remainder).
+
+    ``after`` is the fit with every effect found, ``gaps`` its channel gaps; ``prev`` the fit before the last
+    effect was added, ``start`` the given model's. The systematic held-out gap of a fit is the systematic mean
+    squares (_systematic) summed over channels, each in units of its noise floor ``sigma`` squared:
+    ``systematic_before`` (``start``), ``systematic_after``. ``removed_by_last_effect``: the fraction of the gap
+    it was added to (``prev``'s) that the last effect removes; ``removed_by_all_effects``: of the given model's.
+    Per channel still significant: its size, where in the cycle, p. ``small``: the rule's verdict."""
+    s0, sp, sa = (_systematic(f) for f in (start, prev, after))
+    tot_0, tot_p, tot_a = (sum(s[ch][0] / sigma[ch] ** 2 for ch in FIT_CHANNELS) for s in (s0, sp, sa))
+    last = 1.0 - tot_a / tot_p if tot_p > 0 else 0.0
+    channels = {}
+    for g in sorted(_significant(gaps), key=lambda g: g.p_value):
+        rms, sd = math.sqrt(max(sa[g.channel][0], 0.0)), math.sqrt(sa[g.channel][1])
+        channels[g.channel] = {
+            "p_value": g.p_value, "rms_systematic": rms, "cycle_sd": sd,
+            "ratio_to_cycle_sd": rms / sd if sd > 0 else math.inf,
+            "peak_residual": float(g.mean_residual[int(np.argmax(np.abs(g.mean_residual)))]),
+            "regions": [{"start_pct": c.start_pct, "end_pct": c.end_pct, "peak_pct": c.peak_pct,
+                         "peak_residual": c.peak_residual, "phase": c.phase} for c in g.clusters],
+            "evidence": g.evidence()}
+    worst = max((c["ratio_to_cycle_sd"] for c in channels.values()), default=0.0)
+    return {"removed_by_last_effect": last, "removed_by_all_effects": 1.0 - tot_a / tot_0 if tot_0 > 0 else 0.0,
+            "systematic_before": tot_0, "systematic_after": tot_a, "largest_ratio_to_cycle_sd": worst,
+            "small": bool(last >= REMAINDER_REMOVED and worst <= REMAINDER_SD), "channels": channels}
+
+
+def _remainder_reason(left: dict) -> str:
+    """The remainder rule's numbers in words (``left``: _remainder)."""
+    ch = max(left["channels"], key=lambda c: left["channels"][c]["ratio_to_cycle_sd"])
+    return (f"the last effect found removes {_pct(left['removed_by_last_effect'], 1)} of the systematic held-out gap "
+            f"it was added to (the rule: at least {100 * REMAINDER_REMOVED:.1f} %), and what is left is at most "
+            f"{left['largest_ratio_to_cycle_sd']:.2f} of the cycle-to-cycle SD on a channel still significant ({ch}; "
+            f"the rule: at most {REMAINDER_SD:.2f})")
 
 
 def _candidate_rows(data: Data, pack: Pack, names: list, current: Fit, s_all, gap_cur: float, say):
@@ -297,12 +372,12 @@ def _decide(rows, fits, current: Fit, gap_cur: float) -> tuple[str | None, str]:
                          f"{w['p_value']:.4f})")
 
 
-def _pct(x: float) -> str:
+def _pct(x: float, digits: int = 0) -> str:
     """A fraction of the gap in words: beyond 100 % is the noise floor's estimate, said so."""
-    return "all (to the noise floor)" if x >= 0.995 else f"{100 * x:.0f} %"
+    return "all (to the noise floor)" if x >= 1 - 0.5 * 10 ** -(2 + digits) else f"{100 * x:.{digits}f} %"
 
 
-def _evidence(steps, found, before: Fit, after: Fit, effect: str, partial=()) -> str:
+def _evidence(steps, found, before: Fit, after: Fit, effect: str, partial=(), left=None) -> str:
     nb, na = nrmse_of(before.heldout_preds), nrmse_of(after.heldout_preds)
     first = steps[0]
     sig = sorted(_significant(first.gaps), key=lambda g: g.p_value)
@@ -323,11 +398,15 @@ def _evidence(steps, found, before: Fit, after: Fit, effect: str, partial=()) ->
                                                            f"{_pct(nxt['explained'])}" if nxt else "") + ".")
         elif s.ranking:
             parts.append(f"Then: {s.reason}.")
+    if left is not None and effect != "unexplained":
+        parts.append(f"Left beside {', '.join(found)}: a small remainder, flagged, not explained "
+                     f"({'; '.join(c['evidence'] for c in left['channels'].values())}): {_remainder_reason(left)}.")
     if effect == "unexplained":
         if partial:
-            left = sorted(_significant(steps[-1].gaps), key=lambda g: g.p_value)
-            parts.append(f"With {', '.join(partial)} added a significant gap remains ({left[0].evidence()}), and "
-                         "no further candidate explains it: those fits only absorb part of something else.")
+            gap = next(iter(left["channels"].values()))["evidence"]  # partial effects: a gap was left, measured
+            parts.append(f"With {', '.join(partial)} added a significant gap remains ({gap}), and no further "
+                         "candidate explains it: those fits only absorb part of something else. It is not a small "
+                         f"remainder: {_remainder_reason(left)}.")
         parts.append("No catalogue effect explains it: the model lacks something else (check synchronisation, "
                      "marker placement, or an effect outside the catalogue); the pack is left unchanged.")
     ch = sig[0].channel
@@ -344,9 +423,10 @@ def engine_check(trials_loaded, dtrials: list[DTrial], pack: Pack, fit: Fit, sta
     p = fit.model.pack(fit.x) if fit.model.n else pack
 
     for tl, dt, pr in zip(trials_loaded, dtrials, fit.preds_full):
-        meas = measure_pack(p, tl.trunk, tl.pack_markers_m(), tl.pack_labels, where=str(tl.path))
+        trunk = tl.measuring_trunk or tl.trunk  # the fits' trunk (discovery_fit.prepare)
+        meas = measure_pack(p, trunk, tl.pack_markers_m(), tl.pack_labels, where=str(tl.path))
         x0, _ = initial_state(p, tl, meas)
-        r = MujocoEngine(p, tl.trunk).run(*x0)
+        r = MujocoEngine(p, trunk).run(*x0)
         acc = r.Fp_N[:, 1] / p.resolved().mass_kg * stated_mass
         out["u_m"] = max(out["u_m"], float(np.max(np.abs(r.u_m - pr["u_m"][0]))))
         out["Fp_y_N"] = max(out["Fp_y_N"], float(np.max(np.abs(acc - pr["Fp_y_N"][0]))))
@@ -436,6 +516,10 @@ def report_md(d: Discovery, js: dict) -> str:
         b, a = js["gap_before"][ch], js["gap_after"][ch]
         lines.append(f"| {ch} | {b if b is None else format(b, '.4f')} | {a if a is None else format(a, '.4f')} |")
     lines += ["", "![mean ± SD over the gait cycle, before and after](discovery_curves.png)", ""]
+    if d.remainder:
+        lines += ["## Remainder (flagged, not explained)", "",
+                  f"Left beside {', '.join(d.effects)}, small against the cycle-to-cycle variability: "
+                  f"{_remainder_reason(d.remainder)}.", "", *_remainder_table(d.remainder), ""]
     for k, s in enumerate(d.steps, 1):
         lines += [f"## Round {k}: {s.winner or 'no effect added'}", "", s.reason + ".", ""]
         sig = [g for g in s.gaps.values() if g.p_value < ALPHA / len(FIT_CHANNELS)]
@@ -461,6 +545,18 @@ def report_md(d: Discovery, js: dict) -> str:
                   + ".", ""]
     lines += ["## The augmented pack (pack_discovered.toml)", "", "```toml", pack_to_toml(d.pack_out).rstrip(), "```", ""]
     return "\n".join(lines)
+
+
+def _remainder_table(left: dict) -> list[str]:
+    """Markdown rows of a remainder (_remainder) in each channel's display unit: where in the cycle, size, p."""
+    rows = ["| channel | where in the cycle | peak | systematic RMS | cycle-to-cycle SD | ratio | p |",
+            "|---|---|---|---|---|---|---|"]
+    for ch, c in left["channels"].items():
+        sc, unit = display_unit(ch)
+        where = ", ".join(f"{r['start_pct']:.0f}-{r['end_pct']:.0f} % ({r['phase']})" for r in c["regions"]) or "—"
+        rows.append(f"| {ch} | {where} | {c['peak_residual'] * sc:.3g} {unit} | {c['rms_systematic'] * sc:.3g} {unit} "
+                    f"| {c['cycle_sd'] * sc:.3g} {unit} | {c['ratio_to_cycle_sd']:.2f} | {c['p_value']:.4f} |")
+    return rows
 
 
 def discover_files(paths, pack: Pack, mm, *, grf=None, max_effects: int = 3, candidates=None, progress=None,

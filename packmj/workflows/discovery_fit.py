@@ -176,7 +176,9 @@ def prepare(trial, pack: Pack, *, cycle_side: str = "left") -> DTrial:
     """A loaded trial (packmj.lab.trial) with pack markers -> DTrial."""
 
     meas = measure_trial_pack(trial, pack, needed_by="discovery")
-    tr = trial.trunk
+    # the trunk the measured pack is expressed in (Trial.measuring_trunk): a model driven by a trunk smoothed more
+    # than the pack markers are would differ from the measurement with the true model (a false gap)
+    tr = trial.measuring_trunk or trial.trunk
     n_sub, h, tau_half = half_step_grid(tr, FIT_DT_MAX_S)
 
     K = kinematic_rows(tr.evaluate_since_start(tau_half))
