@@ -97,9 +97,9 @@ def _run(tmp, truth, **kw):
 
 
 #: Open (issue 15): since the markers' low-pass is chosen per trial (~5 Hz here, 15 Hz before), a hidden
-#: back_friction is answered ``unexplained``: its stick-slip content lies above the chosen cut-off.
-SMOOTHED_AWAY = pytest.mark.xfail(strict=True, reason="back_friction is unexplained with the data-driven smoothing "
-                                  "(issue 15, open): its stick-slip content lies above the chosen cut-off")
+#: back_friction is answered ``unexplained`` (it was named before); the cause is not established yet.
+SMOOTHED_AWAY = pytest.mark.xfail(strict=True, reason="back_friction is unexplained since the data-driven smoothing "
+                                  "(issue 15, open; cause not established)")
 
 
 @pytest.mark.parametrize("name", [pytest.param(n, marks=SMOOTHED_AWAY) if n == "back_friction" else n
