@@ -22,8 +22,8 @@ Workflow (docs/discovery.md#discovery), on trials with measured pack motion:
    explains) -- never a confident wrong name. No significant gap at all: ``none``.
 4. **Add** the winner, re-simulate, and repeat from 1 while a further effect is significant (at most
    ``max_effects``) -- unless what the effects found leave is a small *remainder* (``REMAINDER_SD``: at most a
-   third of the model's systematic gap and of the residual's cycle-to-cycle SD): then the effects are the answer
-   and the remainder is flagged beside them (``Discovery.remainder``). A gap left that is not small, with no
+   third of the systematic gap the last effect was added to, and of the residual's cycle-to-cycle SD): then the
+   effects are the answer and the remainder is flagged beside them (``Discovery.remainder``). A gap left that is not small, with no
    candidate explaining it, makes the answer ``unexplained`` (the effects found only ``partial``). The gap before
    and after is the held-out nRMSE per channel (mean curves over all cycles, each cycle predicted by the fit
    that did not see it). The MuJoCo engine re-simulates the final model as a cross-check of the analytic twin.
