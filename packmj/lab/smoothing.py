@@ -131,6 +131,12 @@ class Smoothing:
         return 0 < self.orientation_cutoff_hz < self.position_cutoff_hz
 
     @property
+    def rule(self) -> tuple:
+        """The (position, orientation) cut-offs as the marker map gave them: AUTO, or the number used."""
+        return (AUTO if self.position_how.startswith(AUTO) else self.position_cutoff_hz,
+                AUTO if self.orientation_how.startswith(AUTO) else self.orientation_cutoff_hz)
+
+    @property
     def pack_frame_filtered(self) -> bool:
         """Whether the measured pack is expressed in the trunk frame with the orientation's second low-pass.
 
@@ -139,7 +145,7 @@ class Smoothing:
         mean of the measured u 0.30 mm RMS from the truth in the 3.1 Hz frame, a significant gap; 0.11 mm in the
         4.8 Hz one). A number keeps what packmj did before (the frame with the second low-pass: at 15 / 8 Hz
         its noise is the larger error)."""
-        return self.orientation_filtered and not self.orientation_how.startswith(AUTO)
+        return self.orientation_filtered and self.rule[1] != AUTO
 
     def text(self) -> str:
         """One line: the cut-offs, how they were chosen, the noise found."""

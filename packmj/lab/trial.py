@@ -181,12 +181,16 @@ def _lab_axes(path: Path, t, raw, rm, mm: MarkerMap, lm_lab: dict, rows: slice, 
     return up, fwd, how
 
 
-def _smoothing(path: Path, win, rm, mm: MarkerMap, R: np.ndarray, warnings) -> Smoothing:
-    """The trial's low-pass: the marker map's numbers, or chosen from the raw trunk landmarks (paper frame)."""
-    raw = {role: win.marker(lab) @ R.T for role, lab in rm.trunk.items()}
-    thorax = thorax_frame(rm.trunk_set, raw, where=str(path)) if mm.orientation_cutoff_hz == AUTO else None
-    return choose_smoothing(raw, thorax, win.rate_hz, mm.cutoff_hz, mm.orientation_cutoff_hz, where=str(path),
-                            warnings=warnings)
+def _smoothing(path: Path, raw_paper: dict, rm, rate_hz: float, rule: tuple, warnings) -> Smoothing:
+    """The trial's low-pass: rule's numbers, or chosen from the raw trunk landmarks (paper frame, by label)."""
+    roles = {role: raw_paper[lab] for role, lab in rm.trunk.items()}
+    thorax = thorax_frame(rm.trunk_set, roles, where=str(path)) if rule[1] == AUTO else None
+    return choose_smoothing(roles, thorax, rate_hz, *rule, where=str(path), warnings=warnings)
+
+
+def _min_stretch(rate_hz: float) -> int:
+    """Shortest visible stretch of a marker that is filtered (shorter ones are dropped), frames."""
+    return max(int(0.3 * rate_hz), 16)
 
 
 def _trunk_motion(path: Path, t, rate_hz: float, raw_paper: dict, rm, com_offset_m, sm: Smoothing):
@@ -290,9 +294,9 @@ def load_trial(path: str | Path, mm: MarkerMap, *, pack: Pack | None = None, grf
     if not walk.walking:
         raise PackmjError(f"{path}: {walk.refusal()}; lab axes found: {how}")
 
-    sm = _smoothing(path, win, rm, mm, R, warnings)
-    markers, trunk, measuring_trunk = _trunk_motion(path, t, win.rate_hz, {k: win.marker(k) @ R.T for k in
-                                                                            rm.trunk_labels}, rm, mm.com_offset_m, sm)
+    raw_paper = {k: win.marker(k) @ R.T for k in rm.trunk_labels}
+    sm = _smoothing(path, raw_paper, rm, win.rate_hz, (mm.cutoff_hz, mm.orientation_cutoff_hz), warnings)
+    markers, trunk, measuring_trunk = _trunk_motion(path, t, win.rate_hz, raw_paper, rm, mm.com_offset_m, sm)
     pack_labels: tuple[str, ...] = ()
     if pack_files:
         pk = _pack_tracks(raw, pack, pack_files, rows, sm.position_cutoff_hz, mm.max_gap_s, R, warnings)
@@ -350,7 +354,7 @@ def visible_track(raw: MarkerTrial, label: str, rows: slice, cutoff_hz: float, m
     low-passed at cutoff_hz on its own, NaN where unseen; stretches too short to filter are dropped.
     Returns (track (M,3), frames filled)."""
     max_frames = int(round(max_gap_s * raw.rate_hz))
-    min_len = max(int(0.3 * raw.rate_hz), 16)
+    min_len = _min_stretch(raw.rate_hz)
     x0 = raw.marker(label)[rows]
     x0 = x0 if R is None else x0 @ R.T
     seen = np.isfinite(x0).all(axis=1)
@@ -378,13 +382,9 @@ def with_markers(trial: Trial, markers_m: dict) -> Trial:
     its own). The trunk landmarks must be seen throughout, as in the trial."""
     sm, rm = trial.smoothing, trial.resolved
     raw = {k: markers_m[k] for k in rm.trunk_labels}
-    auto = (AUTO if sm.position_how.startswith(AUTO) else sm.position_cutoff_hz,
-            AUTO if sm.orientation_how.startswith(AUTO) else sm.orientation_cutoff_hz)
-    if AUTO in auto:
-        roles = {role: raw[lab] for role, lab in rm.trunk.items()}
-        thorax = thorax_frame(rm.trunk_set, roles, where=str(trial.path)) if auto[1] == AUTO else None
-        sm = choose_smoothing(roles, thorax, trial.rate_hz, *auto, where=str(trial.path), warnings=[])
-    min_len = max(int(0.3 * trial.rate_hz), 16)
+    if AUTO in sm.rule:
+        sm = _smoothing(trial.path, raw, rm, trial.rate_hz, sm.rule, warnings=[])
+    min_len = _min_stretch(trial.rate_hz)
     markers, trunk, measuring = _trunk_motion(trial.path, trial.time_s, trial.rate_hz, raw, rm, trial.com_offset_m,
                                               sm)
     for k in trial.pack_labels:

@@ -159,7 +159,7 @@ def _steady_starts(r, pack: Pack, copies: list) -> np.ndarray:
         x = x + step
     X = np.tile(x, (len(copies), 1))
     for _ in range(2):
-        P, runs = period(cyc_trunks, X)
+        P, _ = period(cyc_trunks, X)
         X = X + np.linalg.solve(np.eye(2) - J, (P - X).T).T
     _, runs = period(cyc_trunks, X)
     j = r.curve_cycle_index
